@@ -1,0 +1,126 @@
+"""The run configuration: every number that determines a run, resolved, validated, JSON-able."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import UserError
+from .model import DEFAULT_MODEL
+from .sampling import SELECTIONS, SPREAD_RULES
+from .state import NSTATE
+
+ZERO_STATE = (0.0,) * NSTATE
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A closed-loop run. Control and simulation time steps are first-class settings."""
+
+    scenario: str
+    model: str = str(DEFAULT_MODEL)
+    seed: int = 0
+    duration: float = 100.0               # s of simulated flight
+    control_period: float = 0.25          # s, delta T: one cycle, the plant's zero-order hold
+    horizon_steps: int = 4                # N control periods in the forecast horizon
+    forecast_max_dt: float = 0.05         # s, the forecast's largest integrator step
+    ensemble: int = 100                   # E members
+    rho: tuple[float, ...] = (1e-3,) * NSTATE     # tolerance per performance variable
+    sigma0: float = 0.01                  # prior spread per rotor (on a 0..12 command range)
+    spread: str = "constant"              # spread rule, see sampling.py
+    spread_floor: float = 0.5             # 'posterior' rule: floor as a fraction of sigma0
+    selection: str = "median"             # how the plant's command is picked from U+
+    perturb_goals: bool = False           # perturbed goals z_e ~ N(z, C_zz)
+    svd_rtol: float = 0.0                 # truncate singular values below rtol * max
+    initial_state: tuple[float, ...] = ZERO_STATE
+    waypoints: tuple[tuple[float, ...], ...] = ()   # goals in the paper's 12 variables
+    switch_mae: float | None = None       # next waypoint when the 12-variable MAE drops below
+    record: bool = True                   # write recording.rrd
+    record_every: int = 1                 # log the ensemble forecast every k-th cycle
+    figures: bool = True                  # write figures/ (matplotlib, headless)
+
+    @property
+    def cycles(self) -> int:
+        return int(round(self.duration / self.control_period))
+
+    @property
+    def horizon(self) -> float:
+        return self.horizon_steps * self.control_period
+
+    def replace(self, **changes) -> "RunConfig":
+        return dataclasses.replace(self, **changes).validated()
+
+    def validated(self) -> "RunConfig":
+        def bad(msg):
+            raise UserError(f"invalid configuration: {msg}")
+
+        def positive(name):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                bad(f"{name} must be a positive number, got {v!r}")
+
+        for name in ("duration", "control_period", "forecast_max_dt", "sigma0"):
+            positive(name)
+        if not isinstance(self.ensemble, int) or self.ensemble < 2:
+            bad(f"ensemble must be an integer >= 2, got {self.ensemble!r}")
+        if not isinstance(self.horizon_steps, int) or self.horizon_steps < 1:
+            bad(f"horizon_steps must be an integer >= 1, got {self.horizon_steps!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            bad(f"seed must be a non-negative integer, got {self.seed!r}")
+        if len(self.rho) != NSTATE or not all(math.isfinite(r) and r > 0 for r in self.rho):
+            bad(f"rho must be {NSTATE} positive tolerances, got {list(self.rho)}")
+        if self.cycles < 1:
+            bad(f"duration {self.duration} s is shorter than one control period")
+        if len(self.initial_state) != NSTATE:
+            bad(f"initial_state must have {NSTATE} entries")
+        if not self.waypoints or any(len(w) != NSTATE for w in self.waypoints):
+            bad(f"waypoints must be a non-empty list of {NSTATE}-vectors")
+        if self.switch_mae is not None and not self.switch_mae > 0:
+            bad(f"switch_mae must be positive or null, got {self.switch_mae!r}")
+        if self.spread not in SPREAD_RULES:
+            bad(f"spread must be one of {', '.join(SPREAD_RULES)}, got {self.spread!r}")
+        if not 0 < self.spread_floor <= 1:
+            bad(f"spread_floor must be in (0, 1], got {self.spread_floor!r}")
+        if self.selection not in SELECTIONS:
+            bad(f"selection must be one of {', '.join(SELECTIONS)}, got {self.selection!r}")
+        if not 0 <= self.svd_rtol < 1:
+            bad(f"svd_rtol must be in [0, 1), got {self.svd_rtol!r}")
+        if not isinstance(self.record_every, int) or self.record_every < 1:
+            bad(f"record_every must be an integer >= 1, got {self.record_every!r}")
+        return self
+
+    # --- JSON ----------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RunConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise UserError(f"invalid configuration: unknown keys {unknown}")
+        if "scenario" not in d:
+            raise UserError("invalid configuration: missing 'scenario'")
+        d = dict(d)
+        for k in ("rho", "initial_state"):
+            if k in d:
+                d[k] = tuple(float(x) for x in d[k])
+        if "waypoints" in d:
+            d["waypoints"] = tuple(tuple(float(x) for x in w) for w in d["waypoints"])
+        return cls(**d).validated()
+
+    @classmethod
+    def load(cls, path: str | Path) -> "RunConfig":
+        try:
+            d = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise UserError(f"{path}: cannot read configuration: {exc}") from None
+        if not isinstance(d, dict):
+            raise UserError(f"{path}: configuration must be a JSON object")
+        d.pop("_provenance", None)
+        return cls.from_dict(d)
+
+

@@ -1,0 +1,103 @@
+"""The receding-horizon EMPC controller: sample -> forecast -> update -> select, one jit call.
+
+evosax-style: hyper-parameters (``EMPCParams``) are static and separate from the evolving
+``EMPCState`` pytree; PRNG keys come in explicitly each cycle and are never stored.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .forecast import ForecastSpec, make_forecast
+from .model import Vehicle
+from .sampling import SpreadRule, sample_prior, select
+from .state import ANGLE_MASK, POS
+from .update import empc_update, whitened_anomalies
+
+
+@dataclass(frozen=True)
+class EMPCParams:
+    """Hyper-parameters of the controller (static under jit)."""
+
+    ensemble: int = 100                      # E
+    rho: tuple[float, ...] = (1e-3,) * 12    # per-variable tolerance, C_zz = diag(rho^2)
+    spread: SpreadRule = SpreadRule()
+    selection: str = "median"                # the paper's choice, robust to outliers
+    perturb_goals: bool = False
+    svd_rtol: float = 0.0
+
+
+class EMPCState(NamedTuple):
+    center: jax.Array   # (nu,) mean of the next first-guess ensemble (the applied command)
+    sigma: jax.Array    # () prior spread, in units of the per-actuator scale
+
+
+class CycleInfo(NamedTuple):
+    posterior_std: jax.Array     # (nu,) spread of the posterior ensemble
+    prior_sigma: jax.Array       # () the spread the prior was drawn with
+    forecast_pos: jax.Array      # (E, 3) members' positions at the horizon
+    forecast_mean: jax.Array     # (12,) ensemble-mean terminal state
+    weakest_singular: jax.Array  # () nu-th whitened singular value: the weakest controllable
+                                 #    direction's spread in units of rho (>> 1 is healthy)
+
+
+_CACHE: dict = {}
+TRACE_COUNT = {"cycle": 0}   # incremented only while tracing: tests use it to prove no recompile
+
+
+class EMPC:
+    """EMPC for one vehicle, horizon and ensemble; the compiled cycle is shared per configuration."""
+
+    def __init__(self, vehicle: Vehicle, spec: ForecastSpec, params: EMPCParams):
+        self.vehicle, self.spec, self.params = vehicle, spec, params
+        self.scale = (vehicle.ctrl_hi - vehicle.ctrl_lo) / 12.0  # sigma0 is quoted on 0..12
+        key = (vehicle.path, vehicle.sha256, spec, params)
+        if key not in _CACHE:
+            _CACHE[key] = jax.jit(self._build_cycle())
+        self._cycle = _CACHE[key]
+
+    def init(self) -> EMPCState:
+        dtype = jnp.result_type(float)
+        return EMPCState(center=jnp.asarray(self.vehicle.trim, dtype),
+                         sigma=jnp.asarray(self.params.spread.sigma0, dtype))
+
+    def _build_cycle(self):
+        forecast = make_forecast(self.vehicle, self.spec)
+        p, v = self.params, self.vehicle
+        dtype = jnp.result_type(float)
+        lo, hi = jnp.asarray(v.ctrl_lo, dtype), jnp.asarray(v.ctrl_hi, dtype)
+        scale = jnp.asarray(self.scale, dtype)
+        rho = jnp.asarray(p.rho, dtype)
+        mask = jnp.asarray(ANGLE_MASK)
+
+        def cycle(state: EMPCState, qpos, qvel, goal, key):
+            TRACE_COUNT["cycle"] += 1
+            k_prior, k_goal = jax.random.split(key)
+            U = sample_prior(k_prior, state.center, state.sigma, scale, p.ensemble, lo, hi)
+            states = forecast(qpos, qvel, U)                          # (E, N, 12)
+            Z_hat = states[:, -1, :]                                  # (E, 12) terminal z
+            goal = jnp.asarray(goal, dtype)
+            U_post = empc_update(U, Z_hat, goal, rho, angle_mask=mask, key=k_goal,
+                                 perturb_goals=p.perturb_goals, svd_rtol=p.svd_rtol,
+                                 ctrl_lo=lo, ctrl_hi=hi)              # (E, nu)
+            ctrl = select(U_post, p.selection)                        # (nu,)
+            post_std = jnp.std(U_post, axis=0, ddof=1)                # (nu,)
+            new_state = EMPCState(center=ctrl,
+                                  sigma=p.spread.next_sigma(state.sigma, post_std, scale))
+            sv = jnp.linalg.svd(whitened_anomalies(Z_hat, rho, mask), compute_uv=False)
+            info = CycleInfo(posterior_std=post_std, prior_sigma=state.sigma,
+                             forecast_pos=Z_hat[:, POS], forecast_mean=Z_hat.mean(axis=0),
+                             weakest_singular=sv[min(v.nu, sv.shape[0]) - 1])
+            return ctrl, new_state, info
+
+        return cycle
+
+    def step(self, state: EMPCState, qpos, qvel, goal, key):
+        """One control cycle from the plant's qpos/qvel; returns (ctrl (nu,) NumPy, state, info)."""
+        ctrl, state, info = self._cycle(state, qpos, qvel, goal, key)
+        return np.asarray(ctrl, dtype=float), state, info

@@ -1,0 +1,85 @@
+"""The N-step ensemble forecast: batched MJX rollouts with a zero-order hold.
+
+    x_N = F_N(x_0, u_0) = F(... F(F(x_0, u_0), u_0) ..., u_0)         (paper: N-step forecast)
+    z_N = g(x_N, u_0)                                                  (performance projection)
+
+Each member's command is held for the whole horizon of N control periods; MJX integrates
+``substeps`` steps per period. ``jax.vmap`` runs the members side by side, ``lax.scan`` marches
+over the periods. The per-period states are returned, not only the terminal one, so that trajectory
+tracking (the paper's M^traj) can use the same rollouts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+
+from .errors import UserError
+from .model import Vehicle
+from .plant import steps_per_period
+from .state import free_joint_to_state
+
+
+@dataclass(frozen=True)
+class ForecastSpec:
+    """What fixes a compiled forecast: the integration grid and the horizon."""
+
+    control_period: float   # s, one period of the zero-order hold
+    periods: int            # N, horizon = N * control_period
+    max_dt: float           # s, the forecast's largest integrator step
+
+    @property
+    def substeps(self) -> int:
+        return steps_per_period(self.max_dt, self.control_period)[0]
+
+    @property
+    def dt(self) -> float:
+        return steps_per_period(self.max_dt, self.control_period)[1]
+
+    @property
+    def horizon(self) -> float:
+        return self.periods * self.control_period
+
+
+def forecast_model(vehicle: Vehicle, spec: ForecastSpec) -> mujoco.MjModel:
+    """The controller's copy of the model: the plant's physics on the forecast's time grid."""
+    model = mujoco.MjModel.from_xml_path(vehicle.path)
+    model.opt.timestep = spec.dt
+    return model
+
+
+def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
+    """Return ``forecast(qpos, qvel, U) -> states`` (pure, jit-able).
+
+    qpos (nq,), qvel (nv,): the plant's state now.  U (E, nu): one held command per member.
+    states (E, N, 12): the paper's state at the end of each control period.
+    """
+    model = forecast_model(vehicle, spec)
+    try:
+        mx = mjx.put_model(model)
+    except Exception as exc:
+        msg = " ".join(str(exc).split())
+        raise UserError(f"{vehicle.path}: the MJX forecast cannot use this model: {msg}") from None
+    qa, va, substeps = vehicle.qpos_adr, vehicle.qvel_adr, spec.substeps
+
+    def member(qpos, qvel, ctrl):                            # (nq,), (nv,), (nu,)
+        data = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+
+        def period(data, _):
+            data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(mx, d), data)
+            return data, free_joint_to_state(data.qpos[qa:qa + 7], data.qvel[va:va + 6])
+
+        _, states = jax.lax.scan(period, data, None, length=spec.periods)
+        return states                                        # (N, 12)
+
+    def forecast(qpos, qvel, U):
+        dtype = jnp.result_type(float)                       # float32 unless x64 is enabled
+        qpos, qvel, U = (jnp.asarray(a, dtype) for a in (qpos, qvel, U))
+        return jax.vmap(member, in_axes=(None, None, 0))(qpos, qvel, U)   # (E, N, 12)
+
+    return forecast

@@ -1,0 +1,32 @@
+"""The scenario registry: one ``default_config()`` per experiment; it feeds the CLI and the tests."""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+from .config import RunConfig
+from .errors import UserError
+
+
+def _goal(x=0.0, y=0.0, z=0.0, yaw=0.0):
+    return (x, y, z, 0.0, 0.0, yaw) + (0.0,) * 6
+
+
+def climb() -> RunConfig:
+    """Experiment 1, "Climb, Move, Rotate, and Hover": from rest at the origin to (1, 1, 1) with
+    yaw pi/2 and hover there. delta T = 0.25 s, horizon 4 periods (1 s), E = 100, rho = 1e-3 on
+    all 12 variables, 100 s."""
+    return RunConfig(scenario="climb", duration=100.0, control_period=0.25, horizon_steps=4,
+                     ensemble=100, waypoints=(_goal(1.0, 1.0, 1.0, math.pi / 2),))
+
+
+SCENARIOS: dict[str, Callable[[], RunConfig]] = {
+    "climb": climb,
+}
+
+
+def default_config(name: str) -> RunConfig:
+    if name not in SCENARIOS:
+        raise UserError(f"unknown scenario {name!r}; choose from: {', '.join(SCENARIOS)}")
+    return SCENARIOS[name]().validated()

@@ -1,0 +1,111 @@
+"""The closed loop: plant state -> EMPC cycle -> command held for one period, repeated.
+
+Side effects stay at the edges: ``simulate`` returns arrays; a per-cycle ``on_cycle`` callback
+(the recorder, a progress bar) sees each cycle's results after they leave jit.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import jax
+import numpy as np
+
+from .config import RunConfig
+from .controller import EMPC, CycleInfo, EMPCParams
+from .forecast import ForecastSpec
+from .goals import GoalSchedule
+from .model import Vehicle, analyse
+from .plant import Plant
+from .sampling import SpreadRule
+
+
+@dataclass
+class Trajectory:
+    """One row per control cycle (the contents of ``trajectory.npz``)."""
+
+    t: np.ndarray          # (K,) s, start of the cycle
+    state: np.ndarray      # (K, 12) plant state at t, the paper's order
+    ctrl: np.ndarray       # (K, nu) command applied over [t, t + dT)
+    ctrl_std: np.ndarray   # (K, nu) posterior ensemble spread per actuator
+    goal: np.ndarray       # (K, 12) goal in force at t
+    prior_sigma: np.ndarray        # (K,) spread the prior ensemble was drawn with
+    weakest_singular: np.ndarray   # (K,) weakest whitened forecast singular value
+    waypoint_index: np.ndarray     # (K,) index of the goal in force
+
+    def save(self, path) -> None:
+        np.savez(path, **self.__dict__)
+
+
+@dataclass
+class RunResult:
+    config: RunConfig
+    vehicle: Vehicle
+    trajectory: Trajectory
+    wall_time_s: float
+    status: str = "ok"                       # "ok" or "diverged"
+    message: str = ""
+    waypoints_reached: int = 0
+    extras: dict = field(default_factory=dict)
+
+
+def build_controller(config: RunConfig, vehicle: Vehicle) -> EMPC:
+    spec = ForecastSpec(control_period=config.control_period, periods=config.horizon_steps,
+                        max_dt=config.forecast_max_dt)
+    params = EMPCParams(ensemble=config.ensemble, rho=tuple(config.rho),
+                        spread=SpreadRule(config.spread, config.sigma0, config.spread_floor),
+                        selection=config.selection, perturb_goals=config.perturb_goals,
+                        svd_rtol=config.svd_rtol)
+    return EMPC(vehicle, spec, params)
+
+
+def simulate(config: RunConfig, on_cycle: Callable | None = None,
+             vehicle: Vehicle | None = None) -> RunResult:
+    """Fly ``config``; a run is fully determined by the config (seed included).
+
+    ``on_cycle(k, t, state, ctrl, goal, info: CycleInfo, schedule)`` is called after each cycle.
+    A non-finite state or command stops the run; the rows so far are returned with
+    status "diverged".
+    """
+    vehicle = vehicle or analyse(config.model)
+    plant = Plant(vehicle, config.control_period)
+    plant.reset(np.asarray(config.initial_state))
+    controller = build_controller(config, vehicle)
+    schedule = GoalSchedule(config.waypoints, config.switch_mae)
+    cstate = controller.init()
+    base_key = jax.random.key(config.seed)
+    K, nu = config.cycles, vehicle.nu
+    rows = {name: [] for name in Trajectory.__dataclass_fields__}
+    status, message = "ok", ""
+    start = time.perf_counter()
+    for k in range(K):
+        t = k * config.control_period
+        x = plant.state()
+        if not np.all(np.isfinite(x)):
+            status, message = "diverged", f"plant state became non-finite at t = {t:.3f} s"
+            break
+        schedule.update(x)
+        goal = schedule.goal.copy()
+        ctrl, cstate, info = controller.step(cstate, plant.qpos, plant.qvel, goal,
+                                             jax.random.fold_in(base_key, k))
+        if not np.all(np.isfinite(ctrl)):
+            status, message = "diverged", f"controller produced a non-finite command at t = {t:.3f} s"
+            break
+        for name, value in (("t", t), ("state", x), ("ctrl", ctrl),
+                            ("ctrl_std", np.asarray(info.posterior_std, float)), ("goal", goal),
+                            ("prior_sigma", float(info.prior_sigma)),
+                            ("weakest_singular", float(info.weakest_singular)),
+                            ("waypoint_index", schedule.index)):
+            rows[name].append(value)
+        if on_cycle is not None:
+            on_cycle(k, t, x, ctrl, goal, info, schedule)
+        plant.step(ctrl)
+    wall = time.perf_counter() - start
+    shapes = {"state": (0, 12), "ctrl": (0, nu), "ctrl_std": (0, nu), "goal": (0, 12)}
+    traj = Trajectory(**{n: np.asarray(v, dtype=float if n != "waypoint_index" else int)
+                         if v else np.zeros(shapes.get(n, (0,)))
+                         for n, v in rows.items()})
+    return RunResult(config=config, vehicle=vehicle, trajectory=traj, wall_time_s=wall,
+                     status=status, message=message, waypoints_reached=schedule.reached)

@@ -1,0 +1,85 @@
+"""The EMPC update: the posterior control ensemble from the forecast's terminal errors.
+
+This is the whole algorithm of Yamaguchi & Ravela, "Multirotor Ensemble Model Predictive
+Control I", section "Ensemble Control"; everything else in the package feeds it or applies it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goals=False,
+                svd_rtol=0.0, ctrl_lo=None, ctrl_hi=None):
+    r"""Posterior control ensemble U+ from prior U and forecast Z_hat (pure, jit-able).
+
+    The performance index (paper, "Ensemble Control") is
+
+        J(u) = 1/2 (z - G_N(x_0, u))^T C_zz^{-1} (z - G_N(x_0, u))
+             + 1/2 (u - u_bar)^T C_uu^{-1} (u - u_bar),
+
+    and each member moves by the ensemble gain (paper's per-member update, Eq. "enseq"):
+
+        u+_e = u_e + C_uz (C_zz_hat + C_zz)^{-1} (z_e - z_hat_e),
+
+    with the unbiased sample covariances C_uz = U~ Z~^T / (E-1), C_zz_hat = Z~ Z~^T / (E-1).
+    Written for the whole ensemble this is U+ = U M_N (Eq. "enscontroller"), computed here in the
+    square-root form (Eq. "ensvd"), generalised from C_zz = rho^2 I to C_zz = diag(rho_i^2) by
+    whitening: with S = diag(1/rho) Z~ / sqrt(E-1) = W Sigma V^T (thin SVD) and whitened
+    innovations D = diag(1/rho)(Z - Z_hat),
+
+        U+ = U + U~/sqrt(E-1) V Sigma (Sigma^2 + I)^{-1} W^T D.
+
+    No covariance matrix is formed and no Python loop runs over members.
+
+    Args:
+      U: (E, nu) prior control ensemble (one member per row).
+      Z_hat: (E, O) forecast performance variables at the horizon, z_hat_e = G_N(x_0, u_e).
+      z_goal: (O,) the goal z_N.
+      rho: (O,) per-variable tolerances, C_zz = diag(rho^2).
+      angle_mask: (O,) bool, variables whose differences are wrapped to (-pi, pi].
+      key: PRNG key, needed only with ``perturb_goals``.
+      perturb_goals: use perturbed goals z_e ~ N(z, C_zz) (paper: "perturbed performance
+        variables"); otherwise z_e = z for every member.
+      svd_rtol: drop singular values below ``svd_rtol * Sigma_max`` (paper: "one may truncate
+        the eigenspectrum"); 0 keeps them all.
+      ctrl_lo, ctrl_hi: (nu,) actuator bounds; the posterior is clipped to them.
+
+    Returns:
+      (E, nu) posterior control ensemble U+.
+    """
+    S = whitened_anomalies(Z_hat, rho, angle_mask)                 # (E, O)
+    A = (U - U.mean(axis=0)) / jnp.sqrt(U.shape[0] - 1.0)          # (E, nu) control anomalies
+    D = _wrapped(z_goal - Z_hat, angle_mask) / rho                  # (E, O) whitened innovations
+    if perturb_goals:
+        D = D + jax.random.normal(key, D.shape, D.dtype)            # z_e = z + rho * eps_e
+
+    V, sig, Wt = jnp.linalg.svd(S, full_matrices=False)            # S = V diag(sig) Wt
+    gain = sig / (sig ** 2 + 1.0)                                   # Sigma (Sigma^2 + I)^{-1}
+    if svd_rtol > 0.0:
+        gain = jnp.where(sig > svd_rtol * sig[0], gain, 0.0)
+    M = ((D @ Wt.T) * gain) @ V.T                                   # (E, E) = (M_N - I)^T
+    U_post = U + M @ A                                              # (E, nu)
+    if ctrl_lo is not None or ctrl_hi is not None:
+        U_post = jnp.clip(U_post, ctrl_lo, ctrl_hi)
+    return U_post
+
+
+
+def whitened_anomalies(Z_hat, rho, angle_mask=None):
+    """S = diag(1/rho) Z~ / sqrt(E-1), (E, O): the forecast spread in units of the tolerance.
+
+    Its singular values measure how well the ensemble resolves each direction of the goal: the
+    update corrects a fraction sigma^2 / (sigma^2 + 1) of the error along a direction with
+    singular value sigma, so values near or below 1 mean a weak gain there.
+    """
+    # Anomalies about member 0 first, so an ensemble straddling +-pi stays contiguous.
+    dZ = _wrapped(Z_hat - Z_hat[0], angle_mask)
+    return (dZ - dZ.mean(axis=0)) / rho / jnp.sqrt(Z_hat.shape[0] - 1.0)
+
+
+def _wrapped(d, angle_mask):
+    if angle_mask is None:
+        return d
+    return jnp.where(angle_mask, jnp.pi - jnp.mod(jnp.pi - d, 2 * jnp.pi), d)
