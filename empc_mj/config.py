@@ -104,13 +104,13 @@ class RunConfig:
             raise UserError(f"invalid configuration: unknown keys {unknown}")
         if "scenario" not in d:
             raise UserError("invalid configuration: missing 'scenario'")
-        d = dict(d)
-        for k in ("rho", "initial_state"):
-            if k in d:
-                d[k] = tuple(float(x) for x in d[k])
-        if "waypoints" in d:
-            d["waypoints"] = tuple(tuple(float(x) for x in w) for w in d["waypoints"])
-        return cls(**d).validated()
+        values = {}
+        for k, v in d.items():
+            try:
+                values[k] = _coerce(k, v)
+            except (TypeError, ValueError):
+                raise UserError(f"invalid configuration: {k} has the wrong type: {v!r}") from None
+        return cls(**values).validated()
 
     @classmethod
     def load(cls, path: str | Path) -> "RunConfig":
@@ -124,3 +124,29 @@ class RunConfig:
         return cls.from_dict(d)
 
 
+
+
+def _coerce(key: str, value):
+    """JSON value -> the field's Python type (lists become tuples, ints stay ints)."""
+    if key in ("rho", "initial_state"):
+        return tuple(float(x) for x in value)
+    if key == "waypoints":
+        return tuple(tuple(float(x) for x in w) for w in value)
+    if key == "switch_mae":
+        return None if value is None else float(value)
+    default = getattr(RunConfig, key, None)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise TypeError(key)
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not float(value).is_integer():
+            raise TypeError(key)
+        return int(value)
+    if isinstance(default, float):
+        if isinstance(value, bool):
+            raise TypeError(key)
+        return float(value)
+    if not isinstance(value, str):
+        raise TypeError(key)
+    return value

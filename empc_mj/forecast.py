@@ -11,13 +11,17 @@ tracking (the paper's M^traj) can use the same rollouts.
 
 from __future__ import annotations
 
+import contextlib
+import io
 from dataclasses import dataclass
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import mujoco
-from mujoco import mjx
+
+with contextlib.redirect_stdout(io.StringIO()):   # MJX prints a notice when warp is absent
+    from mujoco import mjx
 
 from .errors import UserError
 from .model import Vehicle

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Callable
 
@@ -21,8 +22,27 @@ def climb() -> RunConfig:
                      ensemble=100, waypoints=(_goal(1.0, 1.0, 1.0, math.pi / 2),))
 
 
+SQUARE = (_goal(0, 0, 1), _goal(1, 0, 1), _goal(1, 1, 1), _goal(0, 1, 1))
+
+
+def waypoints() -> RunConfig:
+    """Experiment 2, "Waypoint Following": the square (0,0,1) -> (1,0,1) -> (1,1,1) -> (0,1,1),
+    repeated; the next waypoint becomes the goal when the 12-variable MAE < 1e-3.
+    delta T = 0.125 s, horizon 8 periods (1 s), E = 100, rho = 1e-3 on all 12 variables, 100 s."""
+    return RunConfig(scenario="waypoints", duration=100.0, control_period=0.125,
+                     horizon_steps=8, ensemble=100, waypoints=SQUARE, switch_mae=1e-3)
+
+
+def waypoints_relaxed() -> RunConfig:
+    """Experiment 2 with the weak criterion rho = 0.015 on x and y (the paper's slipping path)."""
+    rho = (0.015, 0.015) + (1e-3,) * 10
+    return dataclasses.replace(waypoints(), scenario="waypoints-relaxed", rho=rho)
+
+
 SCENARIOS: dict[str, Callable[[], RunConfig]] = {
     "climb": climb,
+    "waypoints": waypoints,
+    "waypoints-relaxed": waypoints_relaxed,
 }
 
 

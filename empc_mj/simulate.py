@@ -78,34 +78,37 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
     base_key = jax.random.key(config.seed)
     K, nu = config.cycles, vehicle.nu
     rows = {name: [] for name in Trajectory.__dataclass_fields__}
-    status, message = "ok", ""
+    status, message, t = "ok", "", 0.0
     start = time.perf_counter()
-    for k in range(K):
-        t = k * config.control_period
-        x = plant.state()
-        if not np.all(np.isfinite(x)):
-            status, message = "diverged", f"plant state became non-finite at t = {t:.3f} s"
-            break
-        schedule.update(x)
-        goal = schedule.goal.copy()
-        ctrl, cstate, info = controller.step(cstate, plant.qpos, plant.qvel, goal,
-                                             jax.random.fold_in(base_key, k))
-        if not np.all(np.isfinite(ctrl)):
-            status, message = "diverged", f"controller produced a non-finite command at t = {t:.3f} s"
-            break
-        for name, value in (("t", t), ("state", x), ("ctrl", ctrl),
-                            ("ctrl_std", np.asarray(info.posterior_std, float)), ("goal", goal),
-                            ("prior_sigma", float(info.prior_sigma)),
-                            ("weakest_singular", float(info.weakest_singular)),
-                            ("waypoint_index", schedule.index)):
-            rows[name].append(value)
-        if on_cycle is not None:
-            on_cycle(k, t, x, ctrl, goal, info, schedule)
-        plant.step(ctrl)
+    try:
+        for k in range(K):
+            t = k * config.control_period
+            x = plant.state()
+            if not np.all(np.isfinite(x)):
+                status, message = "diverged", f"plant state became non-finite at t = {t:.3f} s"
+                break
+            schedule.update(x)
+            goal = schedule.goal.copy()
+            ctrl, cstate, info = controller.step(cstate, plant.qpos, plant.qvel, goal,
+                                                 jax.random.fold_in(base_key, k))
+            if not np.all(np.isfinite(ctrl)):
+                status, message = "diverged", f"non-finite command at t = {t:.3f} s"
+                break
+            for name, value in (("t", t), ("state", x), ("ctrl", ctrl),
+                                ("ctrl_std", np.asarray(info.posterior_std, float)),
+                                ("goal", goal), ("prior_sigma", float(info.prior_sigma)),
+                                ("weakest_singular", float(info.weakest_singular)),
+                                ("waypoint_index", schedule.index)):
+                rows[name].append(value)
+            if on_cycle is not None:
+                on_cycle(k, t, x, ctrl, goal, info, schedule)
+            plant.step(ctrl)
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted at t = {t:.3f} s"
     wall = time.perf_counter() - start
-    shapes = {"state": (0, 12), "ctrl": (0, nu), "ctrl_std": (0, nu), "goal": (0, 12)}
-    traj = Trajectory(**{n: np.asarray(v, dtype=float if n != "waypoint_index" else int)
-                         if v else np.zeros(shapes.get(n, (0,)))
+    empty = {"state": (0, 12), "ctrl": (0, nu), "ctrl_std": (0, nu), "goal": (0, 12)}
+    traj = Trajectory(**{n: np.asarray(v, dtype=int if n == "waypoint_index" else float)
+                         if v else np.zeros(empty.get(n, (0,)))
                          for n, v in rows.items()})
     return RunResult(config=config, vehicle=vehicle, trajectory=traj, wall_time_s=wall,
                      status=status, message=message, waypoints_reached=schedule.reached)

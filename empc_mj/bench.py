@@ -1,0 +1,91 @@
+"""Benchmarks: one EMPC cycle (forecast + update + selection) against native ``mujoco.rollout``
+doing the same rollouts (same model, time step, horizon and members) in the same process.
+
+Times are medians over ``repeats`` after warm-up (compilation excluded). Not a test: the suite
+checks correctness only.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+
+import jax
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+from .controller import EMPC, EMPCParams
+from .forecast import ForecastSpec, forecast_model
+from .model import DEFAULT_MODEL, analyse
+
+
+def _median_time(fn, repeats: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def machine() -> str:
+    dev = jax.devices()[0]
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if "model name" in line)
+    except (OSError, StopIteration):
+        pass
+    return f"{cpu}, {os.cpu_count()} cores; jax {jax.__version__} on {dev.platform} ({dev.device_kind})"
+
+
+def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25, forecast_dt=0.05,
+                   repeats=20, threads=None, model=None) -> list[dict]:
+    vehicle = analyse(model or DEFAULT_MODEL)
+    periods = max(1, int(round(horizon / control_period)))
+    spec = ForecastSpec(control_period=control_period, periods=periods, max_dt=forecast_dt)
+    mj_model = forecast_model(vehicle, spec)
+    nstep = periods * spec.substeps
+    threads = threads or os.cpu_count() or 1
+    datas = [mujoco.MjData(mj_model) for _ in range(threads)]
+    mujoco.mj_forward(mj_model, datas[0])
+    spec_full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    x0 = np.empty(mujoco.mj_stateSize(mj_model, spec_full))
+    mujoco.mj_getState(mj_model, datas[0], x0, spec_full)
+    qpos, qvel = datas[0].qpos.copy(), datas[0].qvel.copy()
+    goal = np.array([1.0, 1.0, 1.0, 0, 0, np.pi / 2] + [0.0] * 6)
+    rows = []
+    for E in ensembles:
+        ctl = EMPC(vehicle, spec, EMPCParams(ensemble=E))
+        state = ctl.init()
+        key = jax.random.key(0)
+        project = _median_time(lambda: ctl.step(state, qpos, qvel, goal, key), repeats)
+        rng = np.random.default_rng(0)
+        U = vehicle.trim + 0.01 * rng.standard_normal((E, vehicle.nu))
+        control = np.repeat(U[:, None, :], nstep, axis=1)            # (E, nstep, nu) held
+        init = np.tile(x0, (E, 1))
+        out = np.empty((E, nstep, x0.size))
+        native = _median_time(lambda: rollout.rollout(mj_model, datas, init, control,
+                                                      state=out), repeats)
+        rows.append({"ensemble": E, "horizon_s": periods * control_period,
+                     "forecast_dt_s": spec.dt, "steps": nstep, "project_s": project,
+                     "native_s": native, "ratio": project / native, "native_threads": threads,
+                     "machine": machine()})
+    return rows
+
+
+def print_table(rows: list[dict]) -> None:
+    if not rows:
+        return
+    print(f"machine: {rows[0]['machine']}")
+    print(f"horizon {rows[0]['horizon_s']} s, forecast dt {rows[0]['forecast_dt_s']:.4g} s "
+          f"({rows[0]['steps']} steps), native threads {rows[0]['native_threads']}")
+    print(f"{'E':>7} {'EMPC cycle [ms]':>16} {'native rollout [ms]':>20} {'ratio':>7}")
+    for r in rows:
+        print(f"{r['ensemble']:>7} {1e3 * r['project_s']:>16.3f} {1e3 * r['native_s']:>20.3f} "
+              f"{r['ratio']:>7.2f}")

@@ -1,0 +1,176 @@
+"""Command line: ``empc-mj run``, ``empc-mj bench``, ``empc-mj figures``, ``empc-mj list``.
+
+Bad input gets one line on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from .errors import RunDiverged, UserError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):   # one line, exit 2 (argparse would print the usage first)
+        raise UserError(f"{self.prog}: {message}")
+
+
+def _json_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .scenarios import SCENARIOS
+    p = _Parser(prog="empc-mj", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    r = sub.add_parser("run", help="fly a scenario in closed loop and write runs/<id>/")
+    r.add_argument("scenario", nargs="?", help=f"one of: {', '.join(SCENARIOS)}")
+    r.add_argument("--config", help="a config.json to re-run (options below override it)")
+    r.add_argument("--model", help="MJCF file of the multirotor (default: the paper's quadrotor)")
+    r.add_argument("--ensemble", "-E", type=int, help="ensemble size E")
+    r.add_argument("--seed", type=int, help="PRNG seed")
+    r.add_argument("--duration", type=float, help="simulated seconds")
+    r.add_argument("--out", help="output folder (default runs/<scenario>-<timestamp>/)")
+    r.add_argument("--no-record", action="store_true", help="skip recording.rrd")
+    r.add_argument("--no-figures", action="store_true", help="skip figures/")
+    r.add_argument("--record-every", type=int, help="log the ensemble forecast every k-th cycle")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any config key, VALUE in JSON (e.g. --set spread='\"posterior\"')")
+    r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+
+    b = sub.add_parser("bench", help="benchmarks (medians after warm-up, native MuJoCo alongside)")
+    b.add_argument("what", choices=["forecast"])
+    b.add_argument("--ensemble", "-E", type=int, nargs="+", default=[16, 100, 1024])
+    b.add_argument("--horizon", type=float, default=1.0, help="forecast horizon, s")
+    b.add_argument("--control-period", type=float, default=0.25)
+    b.add_argument("--forecast-dt", type=float, default=0.05, help="forecast integrator step, s")
+    b.add_argument("--repeats", type=int, default=20)
+    b.add_argument("--threads", type=int, default=None, help="native rollout threads (default: all cores)")
+    b.add_argument("--model", help="MJCF file (default: the paper's quadrotor)")
+    b.add_argument("--json", action="store_true", help="print JSON rows instead of a table")
+
+    f = sub.add_parser("figures", help="(re)draw the figures of a run folder")
+    f.add_argument("run_dir")
+
+    sub.add_parser("list", help="list scenarios and shipped models")
+    return p
+
+
+def _resolve_config(args):
+    from .config import RunConfig
+    from .scenarios import default_config
+    if args.config:
+        cfg = RunConfig.load(args.config)
+        if args.scenario and args.scenario != cfg.scenario:
+            raise UserError(f"--config is for scenario {cfg.scenario!r}, not {args.scenario!r}")
+    elif args.scenario:
+        cfg = default_config(args.scenario)
+    else:
+        raise UserError("run: give a scenario or --config FILE")
+    changes = {k: v for k, v in (("model", args.model), ("ensemble", args.ensemble),
+                                 ("seed", args.seed), ("duration", args.duration),
+                                 ("record_every", args.record_every)) if v is not None}
+    if args.no_record:
+        changes["record"] = False
+    if args.no_figures:
+        changes["figures"] = False
+    if changes.get("model"):
+        changes["model"] = str(Path(changes["model"]).resolve())
+    merged = cfg.to_dict()
+    merged.update(changes)
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise UserError(f"--set expects KEY=VALUE, got {item!r}")
+        merged[key] = _json_value(value)
+    return RunConfig.from_dict(merged)
+
+
+def cmd_run(args) -> int:
+    from .runner import execute
+    config = _resolve_config(args)
+    result, out = execute(config, out=args.out, progress=not args.quiet)
+    print(f"run folder: {out}")
+    if result.status != "ok":
+        raise RunDiverged(result.message + f" (outputs so far are in {out})")
+    return 0
+
+
+def cmd_figures(args) -> int:
+    from .runner import draw_figures
+    from .runio import load_npz
+    run_dir = Path(args.run_dir)
+    if not (run_dir / "trajectory.npz").is_file() or not (run_dir / "config.json").is_file():
+        raise UserError(f"{run_dir}: not a run folder (needs config.json and trajectory.npz)")
+    from .config import RunConfig
+    from .model import analyse
+    config = RunConfig.load(run_dir / "config.json")
+    paths = draw_figures(load_npz(run_dir / "trajectory.npz"), config, analyse(config.model),
+                         run_dir / "figures")
+    print("\n".join(str(p) for p in paths))
+    return 0
+
+
+def cmd_list(_args) -> int:
+    from .model import PACKAGE_MODELS
+    from .scenarios import SCENARIOS
+    print("scenarios:")
+    for name, fn in SCENARIOS.items():
+        print(f"  {name:20s} {(fn.__doc__ or '').split(chr(10))[0]}")
+    print("models:")
+    for p in sorted(PACKAGE_MODELS.glob("*.xml")):
+        print(f"  {p}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import bench_forecast, print_table
+    rows = bench_forecast(ensembles=args.ensemble, horizon=args.horizon,
+                          control_period=args.control_period, forecast_dt=args.forecast_dt,
+                          repeats=args.repeats, threads=args.threads, model=args.model)
+    if args.json:
+        for row in rows:
+            print(json.dumps(row))
+    else:
+        print_table(rows)
+    return 0
+
+
+def enable_compilation_cache() -> None:
+    """Persist compiled XLA programs so a second run with the same configuration skips the
+    compile. Location: $EMPC_MJ_CACHE_DIR, default ~/.cache/empc-mj/jax; set it to "" to disable."""
+    path = os.environ.get("EMPC_MJ_CACHE_DIR", str(Path.home() / ".cache" / "empc-mj" / "jax"))
+    if not path:
+        return
+    import jax
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def main(argv=None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        enable_compilation_cache()
+        return {"run": cmd_run, "bench": cmd_bench, "figures": cmd_figures,
+                "list": cmd_list}[args.command](args)
+    except UserError as exc:
+        print(f"empc-mj: error: {exc}", file=sys.stderr)
+        return 2
+    except RunDiverged as exc:
+        print(f"empc-mj: run diverged: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("empc-mj: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

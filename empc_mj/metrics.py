@@ -1,0 +1,103 @@
+"""Run metrics from the per-cycle rows: settling, overshoot, tilt, waypoint legs, cross-track."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .state import POS, wrap_error
+
+SETTLE_RADIUS_M = 0.05
+
+
+def settle_time(t, pos_err, radius=SETTLE_RADIUS_M):
+    """First time after which the position error stays below ``radius`` (None if never)."""
+    outside = np.flatnonzero(pos_err >= radius)
+    if len(outside) == 0:
+        return float(t[0])
+    if outside[-1] == len(t) - 1:
+        return None
+    return float(t[outside[-1] + 1])
+
+
+def overshoot_per_axis(state, goal, start):
+    """Largest excursion past the goal along each axis, in the direction of travel (m, >= 0).
+
+    For an axis the goal does not move along, any excursion from it counts.
+    """
+    d = state[:, POS] - goal[:, POS]                       # (K, 3)
+    direction = np.sign(goal[:, POS] - start[:, POS])       # (K, 3), 0: no travel on that axis
+    past = np.where(direction != 0, direction * d, np.abs(d))
+    return np.maximum(past.max(axis=0), 0.0) if len(d) else np.zeros(3)
+
+
+def tilt(state):
+    """Angle between the body z axis and the vertical (rad), for ZYX Euler angles."""
+    return np.arccos(np.clip(np.cos(state[:, 3]) * np.cos(state[:, 4]), -1.0, 1.0))
+
+
+def cross_track(pos, a, b):
+    """Distance of points ``pos`` (K, 3) from the segment a-b (each (K, 3) or (3,))."""
+    ab = b - a
+    L2 = np.sum(ab * ab, axis=-1, keepdims=True)
+    s = np.clip(np.sum((pos - a) * ab, axis=-1, keepdims=True) / np.where(L2 > 0, L2, 1), 0, 1)
+    return np.linalg.norm(pos - (a + s * ab), axis=-1)
+
+
+def _f(x):
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def compute_metrics(traj, config, *, wall_time_s: float, waypoints_reached: int) -> dict:
+    """All metrics of a run as a JSON-able dict."""
+    t, x, g = traj.t, traj.state, traj.goal
+    K = len(t)
+    m = {"cycles": K, "ensemble": config.ensemble, "horizon_s": config.horizon,
+         "control_period_s": config.control_period, "wall_time_s": wall_time_s,
+         "real_time_factor": _f(K * config.control_period / wall_time_s) if wall_time_s else None}
+    if K == 0:
+        return m
+    pos_err = np.linalg.norm(x[:, POS] - g[:, POS], axis=1)
+    err = wrap_error(x - g)
+    wp = traj.waypoint_index
+    # Where each leg started: the initial state for the first goal, else the previous waypoint.
+    W = np.asarray(config.waypoints, float)
+    prev = np.where(wp[:, None] == 0, np.asarray(config.initial_state)[None, :],
+                    W[(wp - 1) % len(W)])
+    over = overshoot_per_axis(x, g, prev)
+    m.update({
+        "settle_time_s": settle_time(t, pos_err) if len(W) == 1 else None,
+        "final_pos_err_m": float(pos_err[-1]),
+        "final_yaw_err_rad": float(abs(err[-1, 5])),
+        "final_mae": float(np.mean(np.abs(err[-1]))),
+        "max_overshoot_m": float(over.max()),
+        "overshoot_m_per_axis": over.tolist(),
+        "max_tilt_rad": float(tilt(x).max()),
+        "max_abs_roll_rad": float(np.abs(x[:, 3]).max()),
+        "max_abs_pitch_rad": float(np.abs(x[:, 4]).max()),
+        "min_prior_sigma": float(traj.prior_sigma.min()),
+        "min_weakest_singular": float(traj.weakest_singular.min()),
+    })
+    if len(W) > 1:
+        m.update(waypoint_metrics(t, x, wp, W, waypoints_reached, config.control_period))
+    return m
+
+
+def waypoint_metrics(t, x, wp, W, reached, dt) -> dict:
+    """Per-leg times and cross-track error against the straight track between waypoints."""
+    switches = np.flatnonzero(np.diff(wp) > 0) + 1          # rows where a new goal took over
+    reach_times = [float(t[k]) for k in switches]            # time each waypoint was reached
+    legs = np.diff([0.0] + reach_times).tolist()
+    m = {"waypoints_reached": int(reached), "waypoint_reach_times_s": reach_times,
+         "leg_times_s": legs, "laps_completed": int(reached // len(W))}
+    if len(switches):
+        k0 = switches[0]                                      # from the first waypoint reached
+        a = W[(wp[k0:] - 1) % len(W), :3]
+        b = W[wp[k0:] % len(W), :3]
+        ct = cross_track(x[k0:, POS], a, b)
+        m.update({"cross_track_rms_m": float(np.sqrt(np.mean(ct ** 2))),
+                  "cross_track_max_m": float(ct.max())})
+    else:
+        m.update({"cross_track_rms_m": None, "cross_track_max_m": None})
+    return m

@@ -1,0 +1,201 @@
+"""Record one closed-loop run as a rerun ``.rrd`` file, outside jit, one call per control cycle.
+
+All temporal data sits on the single timeline ``sim_time`` (a duration, s). Entities:
+
+    /world/quad                      Transform3D each cycle (position, attitude); static arms
+    /world/quad/rotors               static rotor points, labelled with the actuator names
+    /world/track                     the flown path so far (one growing LineStrips3D per cycle)
+    /world/goal                      the goal position in force (Points3D) each cycle
+    /world/goal/waypoints            static: all waypoint positions (only with > 1 waypoint)
+    /world/goal/legs                 static: straight legs between consecutive waypoints (ditto)
+    /world/ensemble/forecast         members' horizon positions, every ``record_every``-th cycle
+    /plots/ctrl/<actuator>           applied command (Scalars)
+    /plots/ctrl/<actuator>/trim      the hover trim of that actuator, as a reference line
+    /plots/ctrl_spread/<actuator>    posterior ensemble spread of that actuator
+    /plots/ctrl_spread/prior_sigma   the spread the prior ensemble was drawn with
+    /plots/gain_health/weakest_singular   weakest whitened forecast singular value
+    /plots/state/<variable>/value    plant state, one per name in ``state.STATE_NAMES``
+    /plots/state/<variable>/goal     that variable's goal
+    /plots/error                     position error norm ||p - p_goal||, m
+
+A default blueprint (3D world beside the time series) is written into the same file.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .config import RunConfig
+from .model import Vehicle
+from .state import EULER, POS, STATE_NAMES, STATE_UNITS, euler_to_quat
+
+APPLICATION_ID = "empc-mj"
+TIMELINE = "sim_time"
+# Chunks are cut every few seconds of wall time rather than rerun's default 200 ms: a slow
+# cycle would otherwise get one chunk per entity, and chunk overhead would dominate the file.
+BATCHING = rr.ChunkBatcherConfig(flush_tick=5.0)
+
+_GREY, _BLUE, _GREEN, _ORANGE, _RED = (150, 150, 160), (60, 120, 230), (40, 190, 90), \
+    (240, 150, 40), (220, 60, 60)
+
+
+def attitude_xyzw(euler) -> np.ndarray:
+    """ZYX Euler angles (3,) [roll, pitch, yaw] -> unit quaternion in rerun's x y z w order."""
+    w, x, y, z = euler_to_quat(np.asarray(euler, dtype=float))
+    return np.array([x, y, z, w])
+
+
+def rotor_positions(vehicle: Vehicle) -> np.ndarray:
+    """Body-frame positions (nu, 3) of the sites the actuators act through; a cross sized from
+    the model's extent when no actuator acts through a site."""
+    import mujoco
+
+    m = vehicle.model
+    sites = [int(m.actuator_trnid[i, 0]) for i in range(m.nu)
+             if m.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_SITE]
+    if not sites:
+        arm = 0.25 * float(m.stat.extent)
+        return arm * np.array([[1.0, 0, 0], [0, -1.0, 0], [-1.0, 0, 0], [0, 1.0, 0]])
+    data = mujoco.MjData(m)
+    mujoco.mj_forward(m, data)                # qpos0: the body at rest, level
+    b = vehicle.body_id
+    rot = data.xmat[b].reshape(3, 3)
+    return (data.site_xpos[sites] - data.xpos[b]) @ rot   # world offset -> body frame
+
+
+def default_blueprint() -> rrb.Blueprint:
+    """3D world on the left; control, spread, gain health and error, and a grid of states."""
+    states = [rrb.TimeSeriesView(origin=f"/plots/state/{n}", name=f"{n} [{u}]")
+              for n, u in zip(STATE_NAMES, STATE_UNITS)]
+    control = rrb.Vertical(
+        rrb.TimeSeriesView(origin="/plots/ctrl", name="command (grey: hover trim)"),
+        rrb.TimeSeriesView(origin="/plots/ctrl_spread", name="ensemble spread"),
+        rrb.TimeSeriesView(origin="/plots/gain_health", name="weakest singular value"),
+        rrb.TimeSeriesView(origin="/plots/error", name="position error [m]"),
+        name="control")
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Spatial3DView(origin="/world", name="world"),
+                       rrb.Tabs(control, rrb.Grid(*states, grid_columns=3, name="state")),
+                       column_shares=[3, 2]),
+        collapse_panels=True)
+
+
+class Recorder:
+    """Writes ``path`` while a run is flown: pass ``on_cycle`` to ``simulate()``, then ``close()``
+    (or use it as a context manager)."""
+
+    def __init__(self, path, vehicle: Vehicle, config: RunConfig, *,
+                 recording_id: str | None = None):
+        self.path, self.vehicle, self.config = str(path), vehicle, config
+        self.stream = rr.RecordingStream(application_id=APPLICATION_ID,
+                                         recording_id=recording_id, batcher_config=BATCHING)
+        self.stream.set_log_time_enabled(False)
+        self.stream.set_log_tick_enabled(False)
+        self.stream.save(self.path, default_blueprint=default_blueprint())
+        self.stream.send_recording_name(f"{config.scenario} ({vehicle.name}, seed {config.seed})")
+        self.skipped = 0          # values not logged because they were not finite
+        self._track: list[np.ndarray] = []
+        self._closed = False
+        self._log_static()
+
+    # --- helpers --------------------------------------------------------------------------------
+    def _log(self, path, *archetypes, static: bool = False) -> None:
+        self.stream.log(path, *archetypes, static=static)
+
+    def _scalar(self, path, value) -> None:
+        value = float(value)
+        if np.isfinite(value):
+            self._log(path, rr.Scalars(value))
+        else:
+            self.skipped += 1
+
+    def _log_static(self) -> None:
+        v, cfg = self.vehicle, self.config
+        rotors = rotor_positions(v)
+        self._log("/world/quad", rr.LineStrips3D([[np.zeros(3), r] for r in rotors],
+                                                 radii=0.01, colors=_GREY), static=True)
+        self._log("/world/quad/rotors", rr.Points3D(rotors, radii=0.04, colors=_RED,
+                                                    labels=list(v.actuator_names)), static=True)
+        waypoints = np.asarray(cfg.waypoints, dtype=float)[:, POS]
+        if len(waypoints) > 1:
+            self._log("/world/goal/waypoints", rr.Points3D(waypoints, radii=0.03, colors=_GREY),
+                      static=True)
+            loop = np.vstack([waypoints, waypoints[:1]]) if len(waypoints) > 2 else waypoints
+            self._log("/world/goal/legs", rr.LineStrips3D([loop], radii=0.005, colors=_GREY),
+                      static=True)
+        self._log("/world/track", rr.LineStrips3D.from_fields(radii=0.008, colors=_BLUE), static=True)
+        for name in v.actuator_names:
+            self._log(["plots", "ctrl", name], rr.SeriesLines(names=name), static=True)
+            self._log(["plots", "ctrl", name, "trim"],
+                      rr.SeriesLines(names=f"{name} trim", colors=_GREY, widths=1.0),
+                      static=True)
+            self._log(["plots", "ctrl_spread", name], rr.SeriesLines(names=name), static=True)
+        self._log("/plots/ctrl_spread/prior_sigma",
+                  rr.SeriesLines(names="prior sigma", colors=_GREY), static=True)
+        self._log("/plots/gain_health/weakest_singular",
+                  rr.SeriesLines(names="weakest singular value"), static=True)
+        for name in STATE_NAMES:
+            self._log(f"/plots/state/{name}/value", rr.SeriesLines(names=name, colors=_BLUE),
+                      static=True)
+            self._log(f"/plots/state/{name}/goal",
+                      rr.SeriesLines(names=f"{name} goal", colors=_GREEN, widths=1.0),
+                      static=True)
+        self._log("/plots/error", rr.SeriesLines(names="|p - p_goal|", colors=_RED), static=True)
+
+    # --- per cycle ------------------------------------------------------------------------------
+    def on_cycle(self, k, t, state, ctrl, goal, info, schedule) -> None:
+        """Log cycle ``k`` at time ``t`` (s); the arguments are those ``simulate()`` passes."""
+        if self._closed:
+            raise RuntimeError(f"{self.path}: recorder is closed")
+        state = np.asarray(state, dtype=float)
+        ctrl = np.asarray(ctrl, dtype=float)
+        goal = np.asarray(goal, dtype=float)
+        self.stream.set_time(TIMELINE, duration=float(t))
+
+        pos = state[POS]
+        if np.all(np.isfinite(state[:6])):
+            self._log("/world/quad", rr.Transform3D(
+                translation=pos, quaternion=rr.Quaternion(xyzw=attitude_xyzw(state[EULER]))))
+            self._track.append(pos.copy())
+        else:
+            self.skipped += 1
+        self._log("/world/track", rr.LineStrips3D([np.asarray(self._track).reshape(-1, 3)]))
+        if np.all(np.isfinite(goal[POS])):
+            self._log("/world/goal", rr.Points3D([goal[POS]], radii=0.04, colors=_GREEN))
+        else:
+            self.skipped += 1
+        if k % self.config.record_every == 0:
+            members = np.asarray(info.forecast_pos, dtype=float).reshape(-1, 3)
+            finite = np.all(np.isfinite(members), axis=1)
+            self.skipped += int((~finite).sum())
+            self._log("/world/ensemble/forecast",
+                      rr.Points3D(members[finite], radii=0.01, colors=_ORANGE))
+
+        post_std = np.asarray(info.posterior_std, dtype=float)
+        for i, name in enumerate(self.vehicle.actuator_names):
+            self._scalar(["plots", "ctrl", name], ctrl[i])
+            self._scalar(["plots", "ctrl", name, "trim"], self.vehicle.trim[i])
+            self._scalar(["plots", "ctrl_spread", name], post_std[i])
+        self._scalar("/plots/ctrl_spread/prior_sigma", np.asarray(info.prior_sigma))
+        self._scalar("/plots/gain_health/weakest_singular", np.asarray(info.weakest_singular))
+        for i, name in enumerate(STATE_NAMES):
+            self._scalar(f"/plots/state/{name}/value", state[i])
+            self._scalar(f"/plots/state/{name}/goal", goal[i])
+        self._scalar("/plots/error", np.linalg.norm(state[POS] - goal[POS]))
+
+    # --- lifetime -------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Flush everything to ``path`` and close the file; calling it again does nothing."""
+        if self._closed:
+            return
+        self._closed = True
+        self.stream.flush()
+        self.stream.disconnect()
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

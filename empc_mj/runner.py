@@ -1,0 +1,87 @@
+"""Execute a run end to end: folder, config, closed loop with progress and recording, outputs.
+
+Outputs already produced are never lost: config.json is written before the loop, and the rows
+flown so far are written even when the loop diverges or is interrupted.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+from tqdm import tqdm
+
+from .config import RunConfig
+from .metrics import compute_metrics
+from .model import analyse
+from .runio import new_run_dir, write_config, write_json
+from .simulate import RunResult, simulate
+
+
+def draw_figures(traj, config: RunConfig, vehicle, out_dir: Path) -> list[Path]:
+    from .figures import make_figures
+    if isinstance(traj, dict):
+        traj = SimpleNamespace(**traj)
+    return make_figures(traj, out_dir, title=f"{config.scenario} — {vehicle.name}",
+                        trim=vehicle.trim, actuator_names=vehicle.actuator_names,
+                        waypoints=np.asarray(config.waypoints) if len(config.waypoints) > 1
+                        else None)
+
+
+def execute(config: RunConfig, out: str | None = None, progress: bool = True,
+            announce=print) -> tuple[RunResult, Path]:
+    vehicle = analyse(config.model)
+    run_dir = new_run_dir(config, out)
+    write_config(run_dir, config, vehicle)
+    announce(f"model {vehicle.path}: {vehicle.nu} actuators, mass {vehicle.mass:g} kg, "
+             f"hover trim {np.round(vehicle.trim, 4).tolist()}")
+
+    recorder = None
+    if config.record:
+        from .record import Recorder
+        recorder = Recorder(run_dir / "recording.rrd", vehicle, config)
+    bar = tqdm(total=config.cycles, unit="cycle", disable=not progress,
+               desc=f"{config.scenario} E={config.ensemble}")
+
+    def on_cycle(k, t, state, ctrl, goal, info, schedule):
+        if recorder is not None:
+            recorder.on_cycle(k, t, state, ctrl, goal, info, schedule)
+        if k % 8 == 0:
+            bar.set_postfix(t=f"{t:.1f}s", pos_err=f"{np.linalg.norm(state[:3] - goal[:3]):.3g}m",
+                            refresh=False)
+        bar.update(1)
+
+    try:
+        result = simulate(config, on_cycle=on_cycle, vehicle=vehicle)
+    finally:
+        bar.close()
+        if recorder is not None:
+            recorder.close()
+
+    result.trajectory.save(run_dir / "trajectory.npz")
+    metrics = compute_metrics(result.trajectory, config, wall_time_s=result.wall_time_s,
+                              waypoints_reached=result.waypoints_reached)
+    metrics["status"] = result.status
+    write_json(run_dir / "metrics.json", metrics)
+    if config.figures and len(result.trajectory.t):
+        draw_figures(result.trajectory, config, vehicle, run_dir / "figures")
+    announce(summary(metrics))
+    return result, run_dir
+
+
+def summary(m: dict) -> str:
+    def f(key, fmt="{:.4g}", unit=""):
+        v = m.get(key)
+        return "n/a" if v is None else fmt.format(v) + unit
+    lines = [f"{m['cycles']} cycles in {f('wall_time_s', '{:.1f}', ' s')} "
+             f"({f('real_time_factor', '{:.1f}', 'x')} real time), status {m.get('status', '?')}",
+             f"settle time {f('settle_time_s', '{:.2f}', ' s')}, final position error "
+             f"{f('final_pos_err_m', unit=' m')}, final yaw error {f('final_yaw_err_rad', unit=' rad')}, "
+             f"final MAE {f('final_mae')}",
+             f"max overshoot {f('max_overshoot_m', unit=' m')}, max tilt {f('max_tilt_rad', unit=' rad')}"]
+    if "waypoints_reached" in m:
+        lines.append(f"waypoints reached {m['waypoints_reached']} (laps {m['laps_completed']}), "
+                     f"cross-track RMS {f('cross_track_rms_m', unit=' m')}, "
+                     f"max {f('cross_track_max_m', unit=' m')}")
+    return "\n".join(lines)

@@ -1,0 +1,109 @@
+"""The CLI: outputs of a run, reproducibility from seed and from config.json, and bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from empc_mj.cli import main
+
+SHORT = ["--duration", "3", "--ensemble", "16", "-q"]
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "climb-short"
+    assert main(["run", "climb", *SHORT, "--out", str(out)]) == 0
+    return out
+
+
+def test_run_folder_contents(short_run):
+    for name in ("config.json", "trajectory.npz", "metrics.json", "recording.rrd"):
+        assert (short_run / name).is_file(), name
+    assert list((short_run / "figures").glob("*.png"))
+    with np.load(short_run / "trajectory.npz") as f:
+        K = 12                                           # 3 s / 0.25 s
+        assert f["t"].shape == (K,) and f["state"].shape == (K, 12)
+        assert f["ctrl"].shape == (K, 4) and f["ctrl_std"].shape == (K, 4)
+        assert f["goal"].shape == (K, 12)
+        assert np.all(np.isfinite(f["state"])) and np.all(np.isfinite(f["ctrl"]))
+        np.testing.assert_allclose(f["t"], 0.25 * np.arange(K))
+    m = json.loads((short_run / "metrics.json").read_text())
+    for key in ("settle_time_s", "final_pos_err_m", "final_yaw_err_rad", "final_mae",
+                "max_overshoot_m", "max_tilt_rad", "cycles", "wall_time_s", "real_time_factor",
+                "ensemble", "horizon_s", "control_period_s"):
+        assert key in m, key
+    assert m["cycles"] == 12 and m["ensemble"] == 16 and m["horizon_s"] == 1.0
+    cfg = json.loads((short_run / "config.json").read_text())
+    assert cfg["scenario"] == "climb" and cfg["ensemble"] == 16 and cfg["seed"] == 0
+
+
+def test_same_seed_same_trajectory(short_run, tmp_path):
+    again = tmp_path / "again"
+    assert main(["run", "climb", *SHORT, "--out", str(again), "--no-record", "--no-figures"]) == 0
+    from_config = tmp_path / "from-config"
+    assert main(["run", "--config", str(short_run / "config.json"), "--out", str(from_config),
+                 "-q", "--no-record", "--no-figures"]) == 0
+    other_seed = tmp_path / "other-seed"
+    assert main(["run", "climb", *SHORT, "--seed", "1", "--out", str(other_seed),
+                 "--no-record", "--no-figures"]) == 0
+    with np.load(short_run / "trajectory.npz") as a:
+        for folder in (again, from_config):
+            with np.load(folder / "trajectory.npz") as b:
+                assert a.files == b.files
+                for k in a.files:
+                    np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        with np.load(other_seed / "trajectory.npz") as c:
+            assert not np.array_equal(a["ctrl"], c["ctrl"])
+
+
+def test_never_overwrites(short_run, capsys):
+    assert main(["run", "climb", *SHORT, "--out", str(short_run)]) == 2
+    assert "refusing to overwrite" in capsys.readouterr().err
+    assert (short_run / "trajectory.npz").is_file()
+
+
+@pytest.fixture(scope="module")
+def bad_models(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bad")
+    (d / "malformed.xml").write_text("<mujoco><worldbody><body></mujoco>")
+    return d
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["run", "hover-upside-down"], "unknown scenario"),
+    (["run", "climb", "--ensemble", "1"], "ensemble must be an integer >= 2"),
+    (["run", "climb", "--duration", "0"], "duration must be a positive number"),
+    (["run", "climb", "--duration", "-5"], "duration must be a positive number"),
+    (["run", "climb", "--set", "rho=[0.001,0.001,0,0.001,0.001,0.001,0.001,0.001,0.001,0.001,0.001,0.001]"],
+     "rho must be 12 positive tolerances"),
+    (["run", "climb", "--set", "rho=-1"], "rho has the wrong type"),
+    (["run", "climb", "--set", "ensemble=2.5"], "ensemble has the wrong type"),
+    (["run", "climb", "--model", "no/such/model.xml"], "model file not found"),
+    (["run", "climb", "--model", "{bad}/malformed.xml"], "cannot load model"),
+    (["run", "climb", "--ensemble", "ten"], "invalid int value"),
+    (["run", "climb", "--set", "horizon=3"], "unknown keys"),
+    (["run"], "give a scenario"),
+    (["run", "--config", "no/such/config.json"], "cannot read configuration"),
+])
+def test_bad_input_one_line_exit_2(args, needle, bad_models, capsys, tmp_path):
+    args = [a.replace("{bad}", str(bad_models)) for a in args]
+    assert main([*args, "--out", str(tmp_path / "out")] if args[0] == "run" and len(args) > 1
+                else args) == 2
+    err = capsys.readouterr().err
+    assert needle in err
+    assert len(err.strip().splitlines()) == 1, err
+    assert "Traceback" not in err
+
+
+def test_bad_input_from_the_shell(bad_models):
+    """The installed entry point: exit status 2, one line on stderr, no traceback, nothing run."""
+    proc = subprocess.run([sys.executable, "-m", "empc_mj.cli", "run", "climb", "--model",
+                           str(bad_models / "malformed.xml")], capture_output=True, text=True)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "malformed.xml" in lines[0] and "Traceback" not in proc.stderr
