@@ -51,7 +51,9 @@ class ForecastSpec:
 
 
 def forecast_model(vehicle: Vehicle, spec: ForecastSpec) -> mujoco.MjModel:
-    """The controller's copy of the model: the plant's physics on the forecast's time grid."""
+    """The controller's copy of the model: the plant's model and integrator on the forecast's
+    time grid. (MJX's RK4 advances the free joint's quaternion to second order, C MuJoCo's to
+    fourth: at 50 ms steps the 1 s forecast sits ~3e-5 m from the plant, at 5 ms ~2e-6.)"""
     model = mujoco.MjModel.from_xml_path(vehicle.path)
     model.opt.timestep = spec.dt
     return model

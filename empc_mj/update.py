@@ -59,8 +59,8 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
     gain = sig / (sig ** 2 + 1.0)                                   # Sigma (Sigma^2 + I)^{-1}
     if svd_rtol > 0.0:
         gain = jnp.where(sig > svd_rtol * sig[0], gain, 0.0)
-    M = ((D @ Wt.T) * gain) @ V.T                                   # (E, E) = (M_N - I)^T
-    U_post = U + M @ A                                              # (E, nu)
+    # (M_N - I)^T A without forming the (E, E) message: O(E * O) memory at any E.
+    U_post = U + ((D @ Wt.T) * gain) @ (V.T @ A)                    # (E, nu)
     if ctrl_lo is not None or ctrl_hi is not None:
         U_post = jnp.clip(U_post, ctrl_lo, ctrl_hi)
     return U_post

@@ -1,0 +1,194 @@
+"""The MJX forecast against C MuJoCo, and the compiled EMPC cycle.
+
+References: C MuJoCo (float64) on ``forecast_model`` (same model, same dt = 0.05 s): (1) its own
+``mj_step`` (RK4); (2) the same physics (``mj_forward`` accelerations) integrated by the RK4
+scheme MJX implements (classical RK4 with the quaternion advanced by the exponential map of the
+RK-weighted body rate, ``mj_integratePos``), which isolates MJX's float32 arithmetic from the
+choice of integrator; (3) the plant (C MuJoCo, RK4 at 5 ms) for the cost of the coarse grid.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+from empc_mj import controller as C
+from empc_mj.forecast import ForecastSpec, forecast_model, make_forecast
+from empc_mj.model import analyse
+from empc_mj.plant import Plant
+from empc_mj.state import free_joint_to_state, state_to_free_joint, wrap_error
+
+X0 = np.array([0.3, -0.2, 1.5, 0.2, -0.15, 0.7, 0.8, -0.4, 0.3, 0.3, -0.2, 0.25])  # tilted, moving
+E = 8
+RK4_A, RK4_B = (0.5, 0.5, 1.0), (1 / 6, 1 / 3, 1 / 3, 1 / 6)
+
+
+def rel_err(states, ref):
+    """Elementwise |diff| / max(1, |ref|): absolute below unit magnitude, relative above."""
+    return np.abs(wrap_error(np.asarray(states, float) - ref)) / np.maximum(1.0, np.abs(ref))
+
+
+def rollout(model, qpos, qvel, U, substeps, periods, step):
+    out = np.zeros((len(U), periods, 12))
+    data = mujoco.MjData(model)
+    for e, u in enumerate(U):
+        mujoco.mj_resetData(model, data)
+        data.qpos[:], data.qvel[:], data.ctrl[:] = qpos, qvel, u
+        for k in range(periods):
+            for _ in range(substeps):
+                step(model, data)
+            out[e, k] = free_joint_to_state(data.qpos[:7], data.qvel[:6])
+    return out
+
+
+def mjx_scheme_step(model, data):
+    """One RK4 step as MJX's ``rungekutta4`` takes it, with C MuJoCo's derivatives."""
+    h, q0, v0 = model.opt.timestep, data.qpos.copy(), data.qvel.copy()
+    mujoco.mj_forward(model, data)
+    V, F = [v0], [data.qacc.copy()]
+    for a in RK4_A:
+        q = q0.copy()
+        mujoco.mj_integratePos(model, q, a * V[-1], h)
+        data.qpos[:], data.qvel[:] = q, v0 + a * h * F[-1]
+        mujoco.mj_forward(model, data)
+        V.append(data.qvel.copy())
+        F.append(data.qacc.copy())
+    q = q0.copy()
+    mujoco.mj_integratePos(model, q, sum(b * v for b, v in zip(RK4_B, V)), h)
+    data.qpos[:], data.qvel[:] = q, v0 + h * sum(b * f for b, f in zip(RK4_B, F))
+
+
+@pytest.fixture(scope="module")
+def case(vehicle, forecast_spec, forecast):
+    rng = np.random.default_rng(7)
+    U = vehicle.trim + rng.uniform(-1.5, 1.5, (E, vehicle.nu))      # 8 distinct commands
+    qpos, qvel = state_to_free_joint(X0)
+    model = forecast_model(vehicle, forecast_spec)
+    assert model.opt.timestep == forecast_spec.dt == 0.05 and forecast_spec.substeps == 5
+    args = (model, qpos, qvel, U, forecast_spec.substeps, forecast_spec.periods)
+    return dict(U=U, qpos=qpos, qvel=qvel,
+                mjx=np.asarray(forecast(qpos, qvel, U)),           # (E, N, 12) float32
+                c_step=rollout(*args, mujoco.mj_step),
+                c_scheme=rollout(*args, mjx_scheme_step))
+
+
+def test_forecast_shape_and_dtype(case, forecast_spec):
+    assert case["mjx"].shape == (E, forecast_spec.periods, 12)
+    assert case["mjx"].dtype == np.float32
+
+
+def test_forecast_matches_c_physics_in_float32(case):
+    """Every per-period state of every member within 1e-5 relative of C MuJoCo's physics
+    integrated by the same scheme: float32 (eps 1.2e-7) over 20 RK4 steps, measured ~1e-6."""
+    err = rel_err(case["mjx"], case["c_scheme"])
+    print(f"MJX float32 vs C physics, same RK4 scheme: max rel err {err.max():.2e}")
+    assert err.max() <= 1e-5
+
+
+def test_forecast_close_to_c_mj_step(case):
+    """Against C ``mj_step`` at the same dt the gap is the integrators', not float32's: MJX's
+    quaternion update in RK4 is second-order accurate, C MuJoCo's is fourth-order. Measured
+    7e-5 relative at dt = 0.05 s over 1 s (and no smaller under x64); bounded here at 5e-4."""
+    err = rel_err(case["mjx"], case["c_step"])
+    print(f"MJX float32 vs C mj_step: max rel err {err.max():.2e}, "
+          f"per period {err.max(axis=(0, 2))}")
+    assert err.max() <= 5e-4
+
+
+def test_forecast_matches_c_mj_step_at_plant_dt(vehicle, case):
+    """On the plant's own grid (RK4, 5 ms) the MJX forecast equals C MuJoCo's ``mj_step``
+    rollouts of the same member commands to 1e-5 relative: MJX's second-order quaternion
+    update costs ~2e-6 there (measured), float32 ~1e-6."""
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=vehicle.model.opt.timestep)
+    assert spec.substeps == 50
+    mjx_fine = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"],
+                                                                 case["U"]))
+    ref = rollout(forecast_model(vehicle, spec), case["qpos"], case["qvel"], case["U"],
+                  spec.substeps, spec.periods, mujoco.mj_step)
+    err = rel_err(mjx_fine, ref)
+    print(f"MJX float32 vs C mj_step at dt 5 ms: max rel err {err.max():.2e}")
+    assert err.max() <= 1e-5
+
+
+X64_SCRIPT = """
+import json, sys
+import jax, mujoco, numpy as np
+sys.path.insert(0, sys.argv[1])
+import test_forecast as t
+from empc_mj.forecast import ForecastSpec, make_forecast
+from empc_mj.model import analyse
+v, spec = analyse(), ForecastSpec(control_period=0.25, periods=4, max_dt=0.05)
+U = np.array(json.loads(sys.argv[2]))
+qpos, qvel = t.state_to_free_joint(t.X0)
+out = np.asarray(jax.jit(make_forecast(v, spec))(qpos, qvel, U))
+args = (t.forecast_model(v, spec), qpos, qvel, U, spec.substeps, spec.periods)
+print(json.dumps({"dtype": str(out.dtype),
+                  "scheme": float(t.rel_err(out, t.rollout(*args, t.mjx_scheme_step)).max()),
+                  "mj_step": float(t.rel_err(out, t.rollout(*args, mujoco.mj_step)).max())}))
+"""
+
+
+def test_forecast_gap_is_not_float32(case):
+    """The same forecast in float64 (a fresh process with JAX_ENABLE_X64=1: switching x64 on
+    after float32 traces breaks MJX lowering in this JAX): it matches the same-scheme C
+    reference to 1e-10 (round-off; measured 2e-15), and its gap to ``mj_step`` equals the
+    float32 one within 3e-6 (a few float32 errors, measured 3e-7), so that gap is the
+    integrator's, not the precision's."""
+    env = dict(os.environ, JAX_ENABLE_X64="1")
+    res = subprocess.run([sys.executable, "-c", X64_SCRIPT,
+                          str(Path(__file__).parent), json.dumps(case["U"].tolist())],
+                         env=env, capture_output=True, text=True, timeout=300, check=True)
+    r = json.loads(res.stdout.strip().splitlines()[-1])
+    f32_gap = rel_err(case["mjx"], case["c_step"]).max()
+    print(f"x64 MJX: vs same scheme {r['scheme']:.1e}, vs mj_step {r['mj_step']:.2e} "
+          f"(float32: {f32_gap:.2e})")
+    assert r["dtype"] == "float64"
+    assert r["scheme"] <= 1e-10
+    assert abs(r["mj_step"] - f32_gap) <= 3e-6
+
+
+def test_forecast_grid_cost(vehicle, case):
+    """Terminal error of the 0.05 s forecast against the plant (RK4 at 5 ms) for one member,
+    i.e. what the coarse grid costs the controller. Bound 1e-4 m in position (measured ~3e-5 m);
+    C MuJoCo's own RK4 at 0.05 s stays near 1e-7, so nearly all of it is MJX's integrator."""
+    e = 0
+    plant = Plant(vehicle, control_period=0.25)
+    plant.reset(X0)
+    for _ in range(case["mjx"].shape[1]):
+        plant.step(case["U"][e])
+    truth = plant.state()
+    d_mjx = np.abs(wrap_error(case["mjx"][e, -1] - truth)).reshape(4, 3).max(axis=1)
+    d_c = np.abs(wrap_error(case["c_step"][e, -1] - truth)).reshape(4, 3).max(axis=1)
+    print(f"terminal |forecast(dt 0.05) - plant(5 ms)| [pos m, euler rad, vel m/s, rates rad/s]:"
+          f" MJX {d_mjx}, C RK4 {d_c}")
+    assert d_mjx[0] <= 1e-4
+    assert d_c.max() <= 1e-6
+
+
+def test_empc_cycle_compiles_once(vehicle, forecast_spec):
+    """Repeated cycles with new states, goals and keys reuse one compiled cycle; a second
+    controller with the same configuration shares it."""
+    params = C.EMPCParams(ensemble=16)
+    ctl = C.EMPC(vehicle, forecast_spec, params)
+    before = C.TRACE_COUNT["cycle"]
+    st = ctl.init()
+    rng = np.random.default_rng(3)
+    for i in range(4):
+        qpos, qvel = state_to_free_joint(X0 + rng.normal(scale=0.05, size=12))
+        goal = np.zeros(12)
+        goal[:3] = rng.normal(size=3)
+        ctrl, st, info = ctl.step(st, qpos, qvel, goal, jax.random.key(i))
+        assert ctrl.shape == (4,) and np.all(np.isfinite(ctrl))
+        assert np.all(ctrl >= vehicle.ctrl_lo) and np.all(ctrl <= vehicle.ctrl_hi)
+    assert C.TRACE_COUNT["cycle"] - before <= 1
+    after = C.TRACE_COUNT["cycle"]
+    twin = C.EMPC(analyse(vehicle.path), forecast_spec, params)   # new Vehicle object
+    twin.step(twin.init(), qpos, qvel, goal, jax.random.key(99))
+    twin.step(st, qpos, qvel, goal, jax.random.key(100))
+    assert C.TRACE_COUNT["cycle"] == after

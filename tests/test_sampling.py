@@ -1,0 +1,85 @@
+"""Prior spread rule, prior sampling and command selection (empc_mj.sampling).
+
+References: the rules' definitions (constant sigma0; clip(RMS(post_std / scale), floor sigma0,
+sigma0)), sample moments against the requested Gaussian, NumPy median/mean.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from empc_mj.sampling import SpreadRule, sample_prior, select
+
+SCALE = jnp.asarray([1.0, 1.0, 2.0, 0.5])     # per-actuator scale (not all equal on purpose)
+F32 = 1e-6                                    # float32 round-off on O(1e-2) spreads
+
+
+def test_constant_rule_ignores_posterior():
+    rule = SpreadRule("constant", sigma0=0.01)
+    for post in (0.0, 1e-6, 0.01, 3.0):
+        s = rule.next_sigma(jnp.float32(0.004), jnp.full(4, post) * SCALE, SCALE)
+        assert float(s) == pytest.approx(0.01, abs=F32)
+
+
+@pytest.mark.parametrize("post, expected", [
+    ([0.007] * 4, 0.007),                                   # inside the band: followed
+    ([0.006, 0.008, 0.006, 0.008], np.sqrt(0.05e-3)),       # RMS over actuators
+    ([0.02] * 4, 0.01),                                     # above: capped at sigma0
+    ([0.001] * 4, 0.005),                                   # below: held at the floor
+])
+def test_posterior_rule_follows_inside_band(post, expected):
+    rule = SpreadRule("posterior", sigma0=0.01, floor=0.5)
+    s = rule.next_sigma(jnp.float32(0.01), jnp.asarray(post) * SCALE, SCALE)
+    assert float(s) == pytest.approx(expected, abs=F32)
+
+
+def test_posterior_rule_never_collapses():
+    """1000 cycles of a posterior shrinking as 0.9^k (to float32 zero): sigma stays in
+    [floor sigma0, sigma0] every cycle and settles on the floor."""
+    rule = SpreadRule("posterior", sigma0=0.01, floor=0.5)
+    step = jax.jit(lambda s, k: rule.next_sigma(s, 0.01 * 0.9 ** k * SCALE, SCALE))
+    s, hist = jnp.float32(0.01), []
+    for k in range(1000):
+        s = step(s, jnp.float32(k))
+        hist.append(float(s))
+    hist = np.array(hist)
+    lo = np.float32(0.5 * 0.01)
+    assert hist.min() >= lo and hist.max() <= np.float32(0.01)     # exact: clip bounds
+    assert hist[-1] == lo
+    assert np.all(np.diff(hist) <= 0)                              # follows the shrinkage
+
+
+def test_sample_prior_moments():
+    """E = 200000 draws of N(center, (sigma scale)^2): the sample mean is within 5 standard
+    errors (sigma scale / sqrt(E)) and the sample std within 5 relative standard errors
+    (1 / sqrt(2E)) of the request; center is >= 10 sigma from the bounds so clipping is moot."""
+    E, sigma = 200_000, 0.1
+    center = jnp.asarray([4.0, 5.0, 6.0, 7.0])
+    U = np.asarray(sample_prior(jax.random.key(0), center, sigma, SCALE, E,
+                                jnp.zeros(4), jnp.full(4, 12.0)), float)
+    assert U.shape == (E, 4)
+    std = sigma * np.asarray(SCALE)
+    np.testing.assert_array_less(np.abs(U.mean(0) - np.asarray(center)), 5 * std / np.sqrt(E))
+    np.testing.assert_array_less(np.abs(U.std(0, ddof=1) / std - 1), 5 / np.sqrt(2 * E))
+
+
+def test_sample_prior_respects_bounds():
+    """Centers on and beyond the bounds with a wide spread: every draw lies in [lo, hi] and
+    draws do land on the bounds (the clip is active; P = 0.84 for the center 0.5 sd above hi)."""
+    lo, hi = jnp.asarray([0.0, 1.0, 0.0, 0.0]), jnp.asarray([12.0, 12.0, 3.0, 12.0])
+    center = jnp.asarray([0.0, 1.5, 3.0, 12.5])
+    U = np.asarray(sample_prior(jax.random.key(1), center, 1.0, SCALE, 5000, lo, hi))
+    assert np.all(U >= np.asarray(lo)) and np.all(U <= np.asarray(hi))
+    assert (U[:, 0] == 0).any() and (U[:, 2] == 3).any() and (U[:, 3] == 12).mean() > 0.7
+
+
+def test_select():
+    U = np.random.default_rng(0).normal(size=(11, 4)).astype(np.float32)
+    U[0] = 100.0                                                   # an outlier member
+    np.testing.assert_allclose(np.asarray(select(jnp.asarray(U), "median")),
+                               np.median(U, 0), rtol=0)            # odd E: an actual member
+    np.testing.assert_allclose(np.asarray(select(jnp.asarray(U), "mean")), U.mean(0),
+                               rtol=1e-6)                          # float32 summation order
+    with pytest.raises(ValueError):
+        select(jnp.asarray(U), "mode")

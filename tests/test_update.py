@@ -1,0 +1,197 @@
+"""The EMPC update (empc_mj.update.empc_update) on linear-Gaussian problems z = G u + c.
+
+References, all NumPy float64 written here: the per-member Kalman form with explicit unbiased
+sample covariances, K = C_uz (C_zz_hat + diag rho^2)^-1, U+ = U + (z_e - Z_hat) K^T; the exact
+Gaussian posterior (MAP mean and covariance) for the population statistics; an explicit
+truncated-SVD gain. The update runs under x64 so that the comparison measures the algorithm,
+not float32.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from empc_mj.state import ANGLE_MASK
+from empc_mj.update import empc_update
+
+NU = 4
+
+
+@pytest.fixture(autouse=True)
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+def linear_problem(rng, O, spread=0.3):
+    G = rng.normal(size=(O, NU))
+    c = rng.normal(size=O)
+    L = spread * (np.eye(NU) + 0.5 * np.tril(rng.normal(size=(NU, NU)), -1))
+    C_uu = L @ L.T                                             # correlated prior
+    rho = np.geomspace(0.05, 0.4, O)[rng.permutation(O)]       # different tolerances
+    u_bar = np.full(NU, 4.905)
+    z = G @ (u_bar + rng.normal(scale=spread, size=NU)) + c    # a reachable goal
+    return G, c, L, C_uu, rho, u_bar, z
+
+
+def kalman_reference(U, Z, Z_goal, rho):
+    """Per-member update with explicit sample covariances; Z_goal (E, O) per-member goals."""
+    E = U.shape[0]
+    Ut, Zt = U - U.mean(0), Z - Z.mean(0)
+    C_uz, C_zz = Ut.T @ Zt / (E - 1), Zt.T @ Zt / (E - 1)
+    K = C_uz @ np.linalg.inv(C_zz + np.diag(rho ** 2))
+    return U + (Z_goal - Z) @ K.T
+
+
+_update = jax.jit(empc_update, static_argnames=("perturb_goals", "svd_rtol"))
+
+
+def update(U, Z, z, rho, **kw):
+    return np.asarray(_update(*(jnp.asarray(a) for a in (U, Z, z, rho)), **kw))
+
+
+def rel_to_correction(U_post, U_ref, U):
+    """Frobenius error relative to the size of the reference correction U_ref - U."""
+    return np.linalg.norm(U_post - U_ref) / np.linalg.norm(U_ref - U)
+
+
+@pytest.mark.parametrize("O", [12])
+@pytest.mark.parametrize("E", [3, 5, 10, 100])
+@pytest.mark.parametrize("perturb", [False, True])
+def test_matches_explicit_covariance_form(E, O, perturb):
+    """Square-root (SVD) form == explicit-covariance form to 1e-6 relative to the correction.
+    Float64 round-off through a solve of condition <~ 1e5 is ~1e-11, so 1e-6 is ample."""
+    rng = np.random.default_rng(100 * E + O + perturb)
+    G, c, L, _, rho, u_bar, z = linear_problem(rng, O)
+    U = u_bar + rng.normal(size=(E, NU)) @ L.T
+    Z = U @ G.T + c
+    key = jax.random.key(E)
+    Z_goal = np.broadcast_to(z, (E, O))
+    if perturb:   # the same draw the update makes: N(0, 1) of D's shape, scaled by rho
+        Z_goal = z + rho * np.asarray(jax.random.normal(key, (E, O), jnp.float64))
+    got = update(U, Z, z, rho, key=key, perturb_goals=perturb)
+    assert got.dtype == np.float64
+    assert rel_to_correction(got, kalman_reference(U, Z, Z_goal, rho), U) <= 1e-6
+
+
+def map_solution(G, c, C_uu, rho, u_bar, z):
+    S = G @ C_uu @ G.T + np.diag(rho ** 2)
+    mean = u_bar + C_uu @ G.T @ np.linalg.solve(S, z - G @ u_bar - c)
+    cov = C_uu - C_uu @ G.T @ np.linalg.solve(S, G @ C_uu)
+    return mean, cov
+
+
+def test_posterior_mean_converges_to_map():
+    """|mean(U+) - u_MAP| falls like E^-1/2 (sampling error of the ensemble statistics).
+    Averaged over 30 seeds at E = 8..2048, the fitted log-log slope must lie in [-0.75, -0.3]
+    (theory -0.5), and at E = 2048 the error must be below 5% of the MAP correction."""
+    rng = np.random.default_rng(1)
+    G, c, L, C_uu, rho, u_bar, z = linear_problem(rng, 6)
+    u_map, _ = map_solution(G, c, C_uu, rho, u_bar, z)
+    Es, errs = [8, 32, 128, 512, 2048], []
+    f = jax.jit(lambda U, Z: empc_update(U, Z, jnp.asarray(z), jnp.asarray(rho)))
+    for E in Es:
+        e = []
+        for seed in range(30):
+            U = u_bar + np.random.default_rng(seed).normal(size=(E, NU)) @ L.T
+            e.append(np.linalg.norm(np.asarray(f(U, U @ G.T + c)).mean(0) - u_map))
+        errs.append(np.mean(e))
+    slope = np.polyfit(np.log(Es), np.log(errs), 1)[0]
+    print(f"mean error vs E {dict(zip(Es, np.round(errs, 5)))}, slope {slope:.3f}")
+    assert -0.75 <= slope <= -0.3
+    assert errs[-1] <= 0.05 * np.linalg.norm(u_map - u_bar)
+
+
+def test_perturbed_goals_give_the_posterior_covariance():
+    """With perturbed goals the posterior ensemble's covariance tends to the exact
+    C_uu - C_uu G^T (G C_uu G^T + C_zz)^-1 G C_uu. Pooled over 4 ensembles of E = 3000 the
+    sampling error of a 4x4 covariance is ~sqrt(2 / 12000) ~ 1.3% per unit of spread, so the
+    relative Frobenius tolerance is 6%. Without perturbations the spread collapses well below
+    it (the deterministic form underestimates the posterior covariance), which the test also
+    checks, so the tolerance does discriminate."""
+    rng = np.random.default_rng(2)
+    G, c, L, C_uu, rho, u_bar, z = linear_problem(rng, 6)
+    rho = rho * 3                                    # posterior clearly between 0 and prior
+    _, cov = map_solution(G, c, C_uu, rho, u_bar, z)
+    assert np.linalg.norm(cov) < 0.7 * np.linalg.norm(C_uu)
+    f = jax.jit(lambda U, Z, k, p: empc_update(U, Z, jnp.asarray(z), jnp.asarray(rho), key=k,
+                                               perturb_goals=p), static_argnums=3)
+    covs = {True: [], False: []}
+    for seed in range(4):
+        U = u_bar + np.random.default_rng(seed).normal(size=(3000, NU)) @ L.T
+        for p in covs:
+            covs[p].append(np.cov(np.asarray(f(U, U @ G.T + c, jax.random.key(seed), p)).T))
+    err = {p: np.linalg.norm(np.mean(v, 0) - cov) / np.linalg.norm(cov) for p, v in covs.items()}
+    print(f"posterior covariance rel. Frobenius error: perturbed {err[True]:.3f}, "
+          f"unperturbed {err[False]:.3f}")
+    assert err[True] <= 0.06
+    assert err[False] > 0.06
+
+
+@pytest.mark.parametrize("keep", [1, 2])
+def test_svd_truncation(keep):
+    """svd_rtol between sigma_keep+1 / sigma_1 and sigma_keep / sigma_1 keeps only the leading
+    ``keep`` directions: U+ - U = D W_k diag(s/(s^2+1)) V_k^T A (explicit SVD here), which has
+    rank ``keep``. Float64: agreement to 1e-9 relative."""
+    rng = np.random.default_rng(3)
+    E, O = 20, 6
+    G, c, L, _, rho, u_bar, z = linear_problem(rng, O)
+    U = u_bar + rng.normal(size=(E, NU)) @ L.T
+    Z = U @ G.T + c
+    S = (Z - Z.mean(0)) / rho / np.sqrt(E - 1)
+    V, sig, Wt = np.linalg.svd(S, full_matrices=False)
+    assert sig[1] / sig[0] < 0.99 and sig[2] / sig[1] < 0.99       # distinct directions
+    rtol = 0.999 if keep == 1 else (sig[1] + sig[2]) / 2 / sig[0]
+    A = (U - U.mean(0)) / np.sqrt(E - 1)
+    D = (z - Z) / rho
+    k = slice(0, keep)
+    ref = U + ((D @ Wt[k].T) * (sig[k] / (sig[k] ** 2 + 1))) @ V[:, k].T @ A
+    got = update(U, Z, z, rho, svd_rtol=rtol)
+    assert rel_to_correction(got, ref, U) <= 1e-9
+    s = np.linalg.svd(got - U, compute_uv=False)
+    assert np.all(s[keep:] <= 1e-10 * s[0])
+    full = update(U, Z, z, rho)
+    assert np.linalg.svd(full - U, compute_uv=False)[keep] > 1e-3 * s[0]   # truncation acted
+
+
+def test_clipping_to_actuator_range():
+    """ctrl_lo/ctrl_hi clip the posterior elementwise, exactly, and nothing else changes."""
+    rng = np.random.default_rng(4)
+    G, c, L, _, rho, _, _ = linear_problem(rng, 6)
+    U = 11.8 + 0.1 * rng.normal(size=(10, NU))
+    Z = U @ G.T + c
+    z = G @ np.full(NU, 13.0) + c                                  # pushes beyond 12
+    lo, hi = np.zeros(NU), np.full(NU, 12.0)
+    free = update(U, Z, z, rho)
+    got = update(U, Z, z, rho, ctrl_lo=jnp.asarray(lo), ctrl_hi=jnp.asarray(hi))
+    assert (free > hi).any()                                       # clipping is exercised
+    np.testing.assert_array_equal(got, np.clip(free, lo, hi))
+
+
+@pytest.mark.parametrize("straddle", [False, True])
+def test_angle_wrapping_across_pi(straddle):
+    """Goal yaw pi - 0.01, forecast yaw near -pi + 0.01 (all members, or straddling the seam):
+    the update must act on the true small error (~ -0.02 rad), i.e. equal the same update on
+    unwrapped, contiguous yaw without a mask, to 1e-9 relative (float64); without the mask the
+    coherent ~2 pi error would move the controls far more (checked on the one-sided case)."""
+    rng = np.random.default_rng(5)
+    E = 16
+    G, c, L, _, _, u_bar, _ = linear_problem(rng, 12, spread=0.02)
+    rho = np.full(12, 1.0)                                         # yaw is the tight goal
+    rho[5] = 0.05
+    U = u_bar + rng.normal(size=(E, NU)) @ L.T
+    Z = (U - u_bar) @ G.T                                          # anomalies around 0
+    Z[:, 5] *= (0.01 if straddle else 0.004) / np.abs(Z[:, 5]).max()
+    Z[:, 5] += np.pi + (0.004 if straddle else 0.01)               # unwrapped yaw
+    z = Z.mean(0)                                                  # only yaw is off
+    z[5] = np.pi - 0.01
+    wrapped = Z.copy()
+    wrapped[:, 5] = np.pi - np.mod(np.pi - Z[:, 5], 2 * np.pi)     # as the state reports it
+    assert (wrapped[:, 5] > 0).any() == straddle and (wrapped[:, 5] < 0).all() != straddle
+    ref = update(U, Z, z, rho)                                     # contiguous yaw, no mask
+    got = update(U, wrapped, z, rho, angle_mask=jnp.asarray(ANGLE_MASK))
+    assert rel_to_correction(got, ref, U) <= 1e-9
+    if not straddle:
+        naive = update(U, wrapped, z, rho)
+        assert np.abs(naive - U).max() > 50 * np.abs(got - U).max()
