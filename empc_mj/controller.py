@@ -34,7 +34,7 @@ class EMPCParams:
 
 class EMPCState(NamedTuple):
     center: jax.Array   # (nu,) mean of the next first-guess ensemble (the applied command)
-    sigma: jax.Array    # () prior spread, in units of the per-actuator scale
+    sigma: jax.Array    # () prior spread, in units of the vehicle's perturbation basis
 
 
 class CycleInfo(NamedTuple):
@@ -55,7 +55,6 @@ class EMPC:
 
     def __init__(self, vehicle: Vehicle, spec: ForecastSpec, params: EMPCParams):
         self.vehicle, self.spec, self.params = vehicle, spec, params
-        self.scale = (vehicle.ctrl_hi - vehicle.ctrl_lo) / 12.0  # sigma0 is quoted on 0..12
         key = (vehicle.path, vehicle.sha256, spec, params)
         if key not in _CACHE:
             _CACHE[key] = jax.jit(self._build_cycle())
@@ -71,14 +70,14 @@ class EMPC:
         p, v = self.params, self.vehicle
         dtype = jnp.result_type(float)
         lo, hi = jnp.asarray(v.ctrl_lo, dtype), jnp.asarray(v.ctrl_hi, dtype)
-        scale = jnp.asarray(self.scale, dtype)
+        P = jnp.asarray(v.perturbation, dtype)                       # (nu, 4)
         rho = jnp.asarray(p.rho, dtype)
         mask = jnp.asarray(ANGLE_MASK)
 
         def cycle(state: EMPCState, qpos, qvel, goal, key):
             TRACE_COUNT["cycle"] += 1
             k_prior, k_goal = jax.random.split(key)
-            U = sample_prior(k_prior, state.center, state.sigma, scale, p.ensemble, lo, hi)
+            U = sample_prior(k_prior, state.center, state.sigma, P, p.ensemble, lo, hi)
             states = forecast(qpos, qvel, U)                          # (E, N, 12)
             Z_hat = states[:, -1, :]                                  # (E, 12) terminal z
             goal = jnp.asarray(goal, dtype)
@@ -88,7 +87,7 @@ class EMPC:
             ctrl = select(U_post, p.selection)                        # (nu,)
             post_std = jnp.std(U_post, axis=0, ddof=1)                # (nu,)
             new_state = EMPCState(center=ctrl,
-                                  sigma=p.spread.next_sigma(state.sigma, post_std, scale))
+                                  sigma=p.spread.next_sigma(state.sigma, post_std, P))
             sv = jnp.linalg.svd(whitened_anomalies(Z_hat, rho, mask), compute_uv=False)
             info = CycleInfo(posterior_std=post_std, prior_sigma=state.sigma,
                              forecast_pos=Z_hat[:, POS], forecast_mean=Z_hat.mean(axis=0),

@@ -50,12 +50,35 @@ class ForecastSpec:
         return self.periods * self.control_period
 
 
+def mjx_overrides(model: mujoco.MjModel) -> list[str]:
+    """Make ``model`` usable by MJX in place; one line per change, for the user.
+
+    MJX integrates with Euler or RK4 (and implicitfast without fluid drag); it rejects
+    ``implicit``, and ``implicitfast`` with fluid drag (``<option density/viscosity>``). Such
+    models are forecast with RK4, which is explicit but accurate at the forecast's step for a
+    free-flying vehicle (no stiff contacts or damping). The plant keeps the model's own options.
+    """
+    notes = []
+    integ = model.opt.integrator
+    fluid = model.opt.density > 0 or model.opt.viscosity > 0
+    if integ == mujoco.mjtIntegrator.mjINT_IMPLICIT or (
+            integ == mujoco.mjtIntegrator.mjINT_IMPLICITFAST and fluid):
+        name = mujoco.mjtIntegrator(integ).name.removeprefix("mjINT_").lower()
+        why = " with fluid drag" if integ == mujoco.mjtIntegrator.mjINT_IMPLICITFAST else ""
+        notes.append(f"forecast: MJX has no {name} integrator{why}; the forecast uses RK4 "
+                     "(the plant keeps the model's own)")
+        model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    return notes
+
+
 def forecast_model(vehicle: Vehicle, spec: ForecastSpec) -> mujoco.MjModel:
     """The controller's copy of the model: the plant's model and integrator on the forecast's
-    time grid. (MJX's RK4 advances the free joint's quaternion to second order, C MuJoCo's to
-    fourth: at 50 ms steps the 1 s forecast sits ~3e-5 m from the plant, at 5 ms ~2e-6.)"""
+    time grid (with ``mjx_overrides``). MJX's RK4 advances the free joint's quaternion to second
+    order, C MuJoCo's to fourth: at 50 ms steps the 1 s forecast sits ~3e-5 m from the plant,
+    at 5 ms ~2e-6."""
     model = mujoco.MjModel.from_xml_path(vehicle.path)
     model.opt.timestep = spec.dt
+    mjx_overrides(model)
     return model
 
 

@@ -1,5 +1,13 @@
-"""Load a multirotor MJCF and read off what the controller needs: the free body, its actuators,
-their allocation matrix and the hover trim."""
+"""Load a multirotor MJCF and read off what the controller needs: the free body the actuators
+move, each actuator's wrench per unit control (the allocation matrix B), the hover trim, and a
+perturbation basis that means the same thing on every vehicle.
+
+Conventions a model must follow (models/README.md has a worked example): one free-floating body
+carries every actuator; each actuator has a ``ctrlrange``, no activation dynamics, a fixed gain
+and at most a constant bias, and acts through a site on that body (``gear`` = force and torque
+axes in the site frame, e.g. ``0 0 1 0 0 c`` for a rotor with yaw reaction c) or directly on the
+free joint (``gear`` = a 6-vector wrench).
+"""
 
 from __future__ import annotations
 
@@ -15,6 +23,14 @@ from .errors import UserError
 PACKAGE_MODELS = Path(__file__).resolve().parent.parent / "models"
 DEFAULT_MODEL = PACKAGE_MODELS / "quadrotor.xml"
 
+# The paper's vehicle and its first-guess spread, sigma0 = 0.01 per rotor: drawn in the rotor
+# modes (collective, two tilts, yaw), it excites these body accelerations per unit of sigma:
+# [vertical m/s^2, roll rad/s^2, pitch rad/s^2, yaw rad/s^2] = (2/m, sqrt2 l/Ixx, sqrt2 l/Iyy, 2b/Izz).
+_M, _I, _L, _B = 2.0, (1.2, 1.2, 2.3), 0.25, 0.2
+PAPER_ACCEL_PER_SIGMA = np.array([2 / _M, np.sqrt(2) * _L / _I[0], np.sqrt(2) * _L / _I[1],
+                                  2 * _B / _I[2]])
+CONTROLLED = [2, 3, 4, 5]    # rows of B a multirotor must reach: thrust, roll, pitch, yaw torque
+
 
 @dataclass(frozen=True, eq=False)
 class Vehicle:
@@ -27,11 +43,14 @@ class Vehicle:
     qpos_adr: int           # its free joint's first qpos index (7 entries follow)
     qvel_adr: int           # its free joint's first qvel index (6 entries follow)
     mass: float             # subtree mass of that body, kg
+    inertia: np.ndarray     # (3,) rotational inertia about the body frame axes, kg m^2
     actuator_names: tuple[str, ...]
     ctrl_lo: np.ndarray     # (nu,)
     ctrl_hi: np.ndarray     # (nu,)
-    allocation: np.ndarray  # (6, nu): [world force; body torque] per unit control, level attitude
-    trim: np.ndarray        # (nu,) hover command: m g up, zero torque
+    allocation: np.ndarray  # (6, nu) [world force; body torque] per unit control, level attitude
+    wrench_offset: np.ndarray   # (6,) wrench at zero control (constant actuator biases)
+    trim: np.ndarray        # (nu,) hover command: m g up, zero torque about the body origin
+    perturbation: np.ndarray    # (nu, 4) command perturbation per unit sigma, see sampling.py
 
     @property
     def nu(self) -> int:
@@ -54,72 +73,136 @@ def load_model(path: str | Path) -> mujoco.MjModel:
         raise UserError(f"{path}: cannot load model: {msg}") from None
 
 
-def _free_body(model: mujoco.MjModel, path) -> tuple[int, int, int]:
-    free = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
-    if not free:
-        raise UserError(f"{path}: no free joint: a multirotor needs one free-floating body")
-    if len(free) > 1:
-        names = ", ".join(model.body(model.jnt_bodyid[j]).name or str(j) for j in free)
-        raise UserError(f"{path}: several free bodies ({names}); expected exactly one")
-    j = free[0]
-    return int(model.jnt_bodyid[j]), int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j])
+def _free_root(model, body: int) -> int | None:
+    """The free-jointed ancestor of ``body`` (or itself), None if it is not free-floating."""
+    while body > 0:
+        j = model.body_jntadr[body]
+        if model.body_jntnum[body] and model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+            return body
+        body = model.body_parentid[body]
+    return None
 
 
-def _probe_allocation(model, qpos_adr, qvel_adr, lo, hi):
-    """Body wrench per unit control by probing ``qfrc_actuator`` at two controls inside the
-    range (MuJoCo clamps ``ctrl`` to ``ctrlrange``, so probing outside it would lie)."""
+def _actuated_body(model, i: int, path) -> int:
+    trn, target = model.actuator_trntype[i], model.actuator_trnid[i, 0]
+    name = model.actuator(i).name or f"actuator {i}"
+    if trn == mujoco.mjtTrn.mjTRN_SITE and model.actuator_trnid[i, 1] < 0:
+        return int(model.site_bodyid[target])
+    if trn == mujoco.mjtTrn.mjTRN_JOINT and model.jnt_type[target] == mujoco.mjtJoint.mjJNT_FREE:
+        return int(model.jnt_bodyid[target])
+    raise UserError(f"{path}: actuator {name!r}: unsupported transmission (use a site on the "
+                    "vehicle, or the vehicle's free joint)")
+
+
+def _check_actuator(model, i: int, path) -> tuple[float, float]:
+    """(gain, constant bias) of an affine, dynamics-free actuator."""
+    name = model.actuator(i).name or f"actuator {i}"
+    if model.actuator_dyntype[i] != mujoco.mjtDyn.mjDYN_NONE:
+        raise UserError(f"{path}: actuator {name!r} has activation dynamics, which the "
+                        "controller does not model; use dyntype none")
+    if model.actuator_gaintype[i] != mujoco.mjtGain.mjGAIN_FIXED:
+        raise UserError(f"{path}: actuator {name!r} needs a fixed gain")
+    bias = model.actuator_biasprm[i]
+    if model.actuator_biastype[i] == mujoco.mjtBias.mjBIAS_NONE:
+        return float(model.actuator_gainprm[i, 0]), 0.0
+    if model.actuator_biastype[i] == mujoco.mjtBias.mjBIAS_AFFINE and not bias[1:3].any():
+        return float(model.actuator_gainprm[i, 0]), float(bias[0])
+    raise UserError(f"{path}: actuator {name!r} has a length or velocity dependent bias")
+
+
+def _geometry(model, body, qpos_adr, qvel_adr):
+    """Kinematics at level attitude: (data, body origin, subtree COM, 6x6 free-dof mass matrix)."""
     data = mujoco.MjData(model)
-    mujoco.mj_resetData(model, data)
-    data.qpos[qpos_adr + 3:qpos_adr + 7] = (1, 0, 0, 0)  # level attitude: body frame = world
+    data.qpos[qpos_adr + 3:qpos_adr + 7] = (1, 0, 0, 0)   # body frame = world frame
+    mujoco.mj_forward(model, data)
+    M = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, M)
     dofs = slice(qvel_adr, qvel_adr + 6)
-    c0 = lo + 0.25 * (hi - lo)
-    c1 = lo + 0.75 * (hi - lo)
+    return data, data.xpos[body].copy(), data.subtree_com[body].copy(), M[dofs, dofs]
 
-    def wrench(ctrl):
-        data.ctrl[:] = ctrl
-        mujoco.mj_forward(model, data)
-        return data.qfrc_actuator[dofs].copy()
 
-    base = wrench(c0)
-    cols = []
+def allocation_matrix(model, data, origin, actuators, path):
+    """B (6, nu) and the bias wrench (6,), from each actuator's transmission geometry.
+
+    A site actuator with gear (f, t) in the site frame applies force R f at the site and torque
+    R t; on the free joint that is world force R f and torque (p - o) x R f + R t about the body
+    origin o (at level attitude the body and world axes coincide).
+    """
+    B = np.zeros((6, model.nu))
+    offset = np.zeros(6)
     for i in range(model.nu):
-        c = c0.copy()
-        c[i] = c1[i]
-        cols.append((wrench(c) - base) / (c1[i] - c0[i]))
-    B = np.stack(cols, axis=1)           # (6, nu)
-    offset = base - B @ c0               # wrench at zero control (0 for plain motors)
+        gain, bias = _check_actuator(model, i, path)
+        gear = model.actuator_gear[i].copy()
+        if model.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_SITE:
+            s = model.actuator_trnid[i, 0]
+            R = data.site_xmat[s].reshape(3, 3)
+            f, t = R @ gear[:3], R @ gear[3:]
+            col = np.concatenate([f, np.cross(data.site_xpos[s] - origin, f) + t])
+        else:                                   # the free joint itself: gear is the wrench
+            col = gear
+        B[:, i] = gain * col
+        offset += bias * col
     return B, offset
+
+
+def hover_trim(B, target, lo, hi, iters=20000):
+    """A command inside [lo, hi] with B u = target: the min-norm solution if it fits the box,
+    else projected gradient descent on ||B u - target||^2 inside the box."""
+    u, *_ = np.linalg.lstsq(B, target, rcond=None)
+    if np.all(u >= lo) and np.all(u <= hi):
+        return u
+    u = np.clip(u, lo, hi)
+    step = 1.0 / max(np.linalg.norm(B, 2) ** 2, 1e-300)
+    for _ in range(iters):
+        u = np.clip(u - step * B.T @ (B @ u - target), lo, hi)
+    return u
 
 
 def analyse(path: str | Path = DEFAULT_MODEL) -> Vehicle:
     """Load ``path`` and derive the vehicle's constants; errors name the file and the problem."""
     model = load_model(path)
-    body_id, qpos_adr, qvel_adr = _free_body(model, path)
+    if not any(model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE for j in range(model.njnt)):
+        raise UserError(f"{path}: no free joint: a multirotor needs one free-floating body")
     if model.nu == 0:
         raise UserError(f"{path}: the model has no actuators")
+    roots = {_free_root(model, _actuated_body(model, i, path)) for i in range(model.nu)}
+    if None in roots:
+        raise UserError(f"{path}: an actuator acts on a body that is not free-floating")
+    if len(roots) > 1:
+        names = ", ".join(model.body(b).name or str(b) for b in sorted(roots))
+        raise UserError(f"{path}: the actuators move several free bodies ({names}); expected one")
+    body = roots.pop()
+    joint = model.body_jntadr[body]
+    qpos_adr, qvel_adr = int(model.jnt_qposadr[joint]), int(model.jnt_dofadr[joint])
     lo = model.actuator_ctrlrange[:, 0].astype(float).copy()
     hi = model.actuator_ctrlrange[:, 1].astype(float).copy()
     unlimited = ~model.actuator_ctrllimited.astype(bool)
     if unlimited.any():
         names = ", ".join(model.actuator(i).name or str(i) for i in np.flatnonzero(unlimited))
-        raise UserError(f"{path}: actuators without ctrlrange ({names}); the controller clips "
-                        "commands to each actuator's ctrlrange, so every actuator needs one")
-    B, offset = _probe_allocation(model, qpos_adr, qvel_adr, lo, hi)
-    mass = float(model.body_subtreemass[body_id])
-    weight = -mass * model.opt.gravity          # world force that cancels gravity
-    target = np.concatenate([weight, np.zeros(3)]) - offset
-    if np.linalg.norm(B[2]) == 0.0:
-        raise UserError(f"{path}: no actuator produces vertical thrust")
-    trim, *_ = np.linalg.lstsq(B, target, rcond=None)   # min-norm hover command
+        raise UserError(f"{path}: actuators without ctrlrange ({names}); every actuator needs one")
+
+    data, origin, com, M = _geometry(model, body, qpos_adr, qvel_adr)
+    B, offset = allocation_matrix(model, data, origin, range(model.nu), path)
+    if not np.any(B[2] > 0):
+        raise UserError(f"{path}: no actuator produces upward thrust")
+    if np.linalg.matrix_rank(B[CONTROLLED], tol=1e-9 * np.abs(B).max()) < 4:
+        raise UserError(f"{path}: the actuators cannot produce thrust and independent roll, "
+                        "pitch and yaw torques")
+    mass = float(model.body_subtreemass[body])
+    weight = mass * model.opt.gravity                   # (3,) world force of gravity
+    target = np.concatenate([-weight, -np.cross(com - origin, weight)]) - offset
+    trim = hover_trim(B, target, lo, hi)
     residual = np.abs(B @ trim - target).max()
     if residual > 1e-9 * max(1.0, np.abs(target).max()):
-        raise UserError(f"{path}: hover is not reachable: the actuators cannot produce "
-                        f"{mass * np.linalg.norm(model.opt.gravity):.4g} N up with zero torque")
-    if np.any(trim < lo - 1e-12) or np.any(trim > hi + 1e-12):
-        raise UserError(f"{path}: hover needs commands {np.round(trim, 4).tolist()} outside "
-                        f"ctrlrange [{lo.tolist()}, {hi.tolist()}]: too heavy for its rotors?")
+        raise UserError(f"{path}: hover is infeasible within ctrlrange: the actuators cannot "
+                        f"hold {mass * np.linalg.norm(model.opt.gravity):.4g} N up with zero "
+                        f"torque (best residual {residual:.3g}); too heavy for its rotors?")
+    inertia = np.diag(M)[3:].copy()
+    # The paper's body accelerations per unit sigma, on this vehicle's mass and inertia.
+    wrench_per_sigma = np.diag(M)[CONTROLLED] * PAPER_ACCEL_PER_SIGMA
+    perturbation = np.linalg.pinv(B[CONTROLLED]) @ np.diag(wrench_per_sigma)
     names = tuple(model.actuator(i).name or f"actuator{i}" for i in range(model.nu))
     return Vehicle(path=str(path), sha256=hashlib.sha256(Path(path).read_bytes()).hexdigest(),
-                   model=model, body_id=body_id, qpos_adr=qpos_adr, qvel_adr=qvel_adr,
-                   mass=mass, actuator_names=names, ctrl_lo=lo, ctrl_hi=hi,
-                   allocation=B, trim=np.clip(trim, lo, hi))
+                   model=model, body_id=int(body), qpos_adr=qpos_adr, qvel_adr=qvel_adr,
+                   mass=mass, inertia=inertia, actuator_names=names, ctrl_lo=lo, ctrl_hi=hi,
+                   allocation=B, wrench_offset=offset, trim=trim, perturbation=perturbation)

@@ -6,6 +6,7 @@ flown so far are written even when the loop diverges or is interrupted.
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -13,6 +14,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .config import RunConfig
+from .forecast import mjx_overrides
 from .metrics import compute_metrics
 from .model import analyse
 from .runio import new_run_dir, write_config, write_json
@@ -36,6 +38,8 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
     write_config(run_dir, config, vehicle)
     announce(f"model {vehicle.path}: {vehicle.nu} actuators, mass {vehicle.mass:g} kg, "
              f"hover trim {np.round(vehicle.trim, 4).tolist()}")
+    for note in mjx_overrides(copy.copy(vehicle.model)):
+        announce(note)
 
     recorder = None
     if config.record:

@@ -8,14 +8,19 @@ vehicle) loses its correction and the loop oscillates. Two rules, both bounded b
 
 * ``constant`` (default): sigma_k = sigma0 every cycle. This is the paper's first-cycle spread,
   kept; it flies the paper's experiments at the authors' accuracy.
-* ``posterior``: sigma_{k+1} = clip(s_k, floor * sigma0, sigma0), where s_k is the RMS over
-  actuators of the posterior ensemble's per-actuator spread (paper: "the sampling distribution
-  from the posterior control ensemble variances generates the first-guess control input
-  perturbations for the next control cycle"). The floor makes collapse impossible.
+* ``posterior``: sigma_{k+1} = clip(s_k, floor * sigma0, sigma0), where s_k is the posterior
+  ensemble's spread in the same units (total posterior variance over trace(P P^T), i.e. the RMS
+  per-rotor spread on the paper's vehicle; paper: "the sampling distribution from the posterior
+  control ensemble variances generates the first-guess control input perturbations for the next
+  control cycle"). The floor makes collapse impossible.
 
-Perturbations are isotropic in actuator space (after per-actuator scaling). For the paper's
-four rotors this is the same distribution as drawing in the four orthogonal rotor modes
-(collective, two tilts, yaw) with equal spread per mode, as the authors' code does.
+Perturbations are drawn in wrench space: u = center + sigma * P eps, eps ~ N(0, I_4), with the
+vehicle's perturbation basis P = B_c^+ diag(M_c a_ref) (``model.analyse``): each of the four
+controllable directions (collective thrust, roll, pitch and yaw torque) gets the body acceleration
+that sigma excites on the paper's vehicle (a_ref per unit sigma), whatever the vehicle's mass,
+inertia, rotor count or actuator set. On the paper's quadrotor P P^T = I, so this is exactly the
+authors' sampling: sigma per rotor, equal spread in the four orthogonal rotor modes
+(collective, two tilts, yaw).
 """
 
 from __future__ import annotations
@@ -31,21 +36,25 @@ SPREAD_RULES = ("constant", "posterior")
 @dataclass(frozen=True)
 class SpreadRule:
     kind: str = "constant"
-    sigma0: float = 0.01     # per-actuator spread, in units of ``scale`` (the paper's 0.01)
+    sigma0: float = 0.01     # spread in units of the paper's per-rotor spread (the paper's 0.01)
     floor: float = 0.5       # ``posterior`` only: lower bound as a fraction of sigma0
 
-    def next_sigma(self, sigma, post_std, scale):
-        """The prior spread of the next cycle (a scalar, in units of ``scale``)."""
+    def next_sigma(self, sigma, post_std, P):
+        """The prior spread of the next cycle (a scalar, in units of the basis ``P`` (nu, k))."""
         if self.kind == "constant":
             return jnp.full_like(sigma, self.sigma0)
-        s = jnp.sqrt(jnp.mean((post_std / scale) ** 2))
+        s = jnp.sqrt(jnp.sum(post_std ** 2) / jnp.sum(P ** 2))
         return jnp.clip(s, self.floor * self.sigma0, self.sigma0)
 
 
-def sample_prior(key, center, sigma, scale, E, ctrl_lo, ctrl_hi):
-    """U_0 ~ N(center, (sigma * scale)^2 I), clipped to the actuator range, shape (E, nu)."""
-    eps = jax.random.normal(key, (E, center.shape[0]), center.dtype)
-    return jnp.clip(center + sigma * scale * eps, ctrl_lo, ctrl_hi)
+def sample_prior(key, center, sigma, P, E, ctrl_lo, ctrl_hi):
+    """U_0 = center + sigma * eps P^T, eps ~ N(0, I_k), clipped to the actuator range: (E, nu).
+
+    P (nu, k) is the perturbation basis (``Vehicle.perturbation``); the identity gives
+    i.i.d. N(0, sigma^2) per actuator.
+    """
+    eps = jax.random.normal(key, (E, P.shape[1]), center.dtype)          # (E, k)
+    return jnp.clip(center + sigma * eps @ P.T, ctrl_lo, ctrl_hi)
 
 
 def select(U_post, how: str):

@@ -1,7 +1,8 @@
 """Prior spread rule, prior sampling and command selection (empc_mj.sampling).
 
-References: the rules' definitions (constant sigma0; clip(RMS(post_std / scale), floor sigma0,
-sigma0)), sample moments against the requested Gaussian, NumPy median/mean.
+References: the rules' definitions (constant sigma0; clip(sqrt(sum post_std^2 / trace P P^T),
+floor sigma0, sigma0)), sample moments against the requested Gaussian N(center, sigma^2 P P^T),
+the paper's rotor-mode sampling, NumPy median/mean.
 """
 
 import jax
@@ -12,25 +13,27 @@ import pytest
 from empc_mj.sampling import SpreadRule, sample_prior, select
 
 SCALE = jnp.asarray([1.0, 1.0, 2.0, 0.5])     # per-actuator scale (not all equal on purpose)
+P = jnp.diag(SCALE)                           # a diagonal perturbation basis
 F32 = 1e-6                                    # float32 round-off on O(1e-2) spreads
 
 
 def test_constant_rule_ignores_posterior():
     rule = SpreadRule("constant", sigma0=0.01)
     for post in (0.0, 1e-6, 0.01, 3.0):
-        s = rule.next_sigma(jnp.float32(0.004), jnp.full(4, post) * SCALE, SCALE)
+        s = rule.next_sigma(jnp.float32(0.004), jnp.full(4, post) * SCALE, P)
         assert float(s) == pytest.approx(0.01, abs=F32)
 
 
 @pytest.mark.parametrize("post, expected", [
     ([0.007] * 4, 0.007),                                   # inside the band: followed
-    ([0.006, 0.008, 0.006, 0.008], np.sqrt(0.05e-3)),       # RMS over actuators
+    ([0.006, 0.008, 0.006, 0.008],                          # variance-weighted RMS
+     np.sqrt((0.006 ** 2 * 1 + 0.008 ** 2 * 1 + 0.006 ** 2 * 4 + 0.008 ** 2 * 0.25) / 6.25)),
     ([0.02] * 4, 0.01),                                     # above: capped at sigma0
     ([0.001] * 4, 0.005),                                   # below: held at the floor
 ])
 def test_posterior_rule_follows_inside_band(post, expected):
     rule = SpreadRule("posterior", sigma0=0.01, floor=0.5)
-    s = rule.next_sigma(jnp.float32(0.01), jnp.asarray(post) * SCALE, SCALE)
+    s = rule.next_sigma(jnp.float32(0.01), jnp.asarray(post) * SCALE, P)
     assert float(s) == pytest.approx(expected, abs=F32)
 
 
@@ -38,7 +41,7 @@ def test_posterior_rule_never_collapses():
     """1000 cycles of a posterior shrinking as 0.9^k (to float32 zero): sigma stays in
     [floor sigma0, sigma0] every cycle and settles on the floor."""
     rule = SpreadRule("posterior", sigma0=0.01, floor=0.5)
-    step = jax.jit(lambda s, k: rule.next_sigma(s, 0.01 * 0.9 ** k * SCALE, SCALE))
+    step = jax.jit(lambda s, k: rule.next_sigma(s, 0.01 * 0.9 ** k * SCALE, P))
     s, hist = jnp.float32(0.01), []
     for k in range(1000):
         s = step(s, jnp.float32(k))
@@ -56,7 +59,7 @@ def test_sample_prior_moments():
     (1 / sqrt(2E)) of the request; center is >= 10 sigma from the bounds so clipping is moot."""
     E, sigma = 200_000, 0.1
     center = jnp.asarray([4.0, 5.0, 6.0, 7.0])
-    U = np.asarray(sample_prior(jax.random.key(0), center, sigma, SCALE, E,
+    U = np.asarray(sample_prior(jax.random.key(0), center, sigma, P, E,
                                 jnp.zeros(4), jnp.full(4, 12.0)), float)
     assert U.shape == (E, 4)
     std = sigma * np.asarray(SCALE)
@@ -64,12 +67,33 @@ def test_sample_prior_moments():
     np.testing.assert_array_less(np.abs(U.std(0, ddof=1) / std - 1), 5 / np.sqrt(2 * E))
 
 
+def test_sample_prior_covariance_in_wrench_space():
+    """A non-diagonal basis P (4 x 3): the draws' covariance is sigma^2 P P^T (rank 3), to the
+    sampling error of 200000 draws (5 standard errors of each entry, bounded by 5 sigma^2 |P|^2
+    / sqrt(E))."""
+    Pm = jnp.asarray(np.random.default_rng(2).normal(size=(4, 3)))
+    E, sigma = 200_000, 0.1
+    U = np.asarray(sample_prior(jax.random.key(3), jnp.full(4, 6.0), sigma, Pm, E,
+                                jnp.zeros(4), jnp.full(4, 12.0)), float)
+    C = np.cov(U.T)
+    ref = sigma ** 2 * np.asarray(Pm @ Pm.T)
+    assert np.abs(C - ref).max() < 5 * sigma ** 2 * float((Pm ** 2).sum()) / np.sqrt(E)
+    assert np.linalg.matrix_rank(C, tol=1e-6 * np.abs(C).max()) == 3
+
+
+def test_paper_vehicle_basis_is_the_authors_rotor_modes(vehicle):
+    """On the paper's quadrotor the wrench-space basis gives sigma per rotor, independent across
+    rotors, i.e. P P^T = I (equal spread in the four orthogonal rotor modes), to 1e-12."""
+    Pv = vehicle.perturbation
+    np.testing.assert_allclose(Pv @ Pv.T, np.eye(4), atol=1e-12)
+
+
 def test_sample_prior_respects_bounds():
     """Centers on and beyond the bounds with a wide spread: every draw lies in [lo, hi] and
     draws do land on the bounds (the clip is active; P = 0.84 for the center 0.5 sd above hi)."""
     lo, hi = jnp.asarray([0.0, 1.0, 0.0, 0.0]), jnp.asarray([12.0, 12.0, 3.0, 12.0])
     center = jnp.asarray([0.0, 1.5, 3.0, 12.5])
-    U = np.asarray(sample_prior(jax.random.key(1), center, 1.0, SCALE, 5000, lo, hi))
+    U = np.asarray(sample_prior(jax.random.key(1), center, 1.0, P, 5000, lo, hi))
     assert np.all(U >= np.asarray(lo)) and np.all(U <= np.asarray(hi))
     assert (U[:, 0] == 0).any() and (U[:, 2] == 3).any() and (U[:, 3] == 12).mean() > 0.7
 
