@@ -35,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", nargs="?", help=f"one of: {', '.join(SCENARIOS)}")
     r.add_argument("--config", help="a config.json to re-run (options below override it)")
     r.add_argument("--model", help="MJCF file of the multirotor (default: the paper's quadrotor)")
+    r.add_argument("--controller", help="controller: empc (default) or a baseline")
     r.add_argument("--ensemble", "-E", type=int, help="ensemble size E")
     r.add_argument("--seed", type=int, help="PRNG seed")
     r.add_argument("--duration", type=float, help="simulated seconds")
@@ -75,7 +76,8 @@ def _resolve_config(args):
         cfg = default_config(args.scenario)
     else:
         raise UserError("run: give a scenario or --config FILE")
-    changes = {k: v for k, v in (("model", args.model), ("ensemble", args.ensemble),
+    changes = {k: v for k, v in (("model", args.model), ("controller", args.controller),
+                                 ("ensemble", args.ensemble),
                                  ("seed", args.seed), ("duration", args.duration),
                                  ("record_every", args.record_every)) if v is not None}
     if args.no_record:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import UserError
@@ -22,6 +22,8 @@ class RunConfig:
 
     scenario: str
     model: str = str(DEFAULT_MODEL)
+    controller: str = "empc"              # a name in controllers.CONTROLLERS
+    controller_options: dict = field(default_factory=dict)   # a baseline's hyper-parameters
     seed: int = 0
     duration: float = 100.0               # s of simulated flight
     control_period: float = 0.25          # s, delta T: one cycle, the plant's zero-order hold
@@ -80,6 +82,11 @@ class RunConfig:
             bad(f"waypoints must be a non-empty list of {NSTATE}-vectors")
         if self.switch_mae is not None and not self.switch_mae > 0:
             bad(f"switch_mae must be positive or null, got {self.switch_mae!r}")
+        from .controllers import CONTROLLERS
+        if self.controller not in CONTROLLERS:
+            bad(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
+        if not isinstance(self.controller_options, dict):
+            bad("controller_options must be a JSON object")
         if self.spread not in SPREAD_RULES:
             bad(f"spread must be one of {', '.join(SPREAD_RULES)}, got {self.spread!r}")
         if not 0 < self.spread_floor <= 1:
@@ -132,6 +139,10 @@ def _coerce(key: str, value):
         return tuple(float(x) for x in value)
     if key == "waypoints":
         return tuple(tuple(float(x) for x in w) for w in value)
+    if key == "controller_options":
+        if not isinstance(value, dict):
+            raise TypeError(key)
+        return dict(value)
     if key == "switch_mae":
         return None if value is None else float(value)
     default = getattr(RunConfig, key, None)

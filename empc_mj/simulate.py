@@ -14,12 +14,10 @@ import jax
 import numpy as np
 
 from .config import RunConfig
-from .controller import EMPC, CycleInfo, EMPCParams
-from .forecast import ForecastSpec
+from .controllers import build_controller
 from .goals import GoalSchedule
 from .model import Vehicle, analyse
 from .plant import Plant
-from .sampling import SpreadRule
 
 
 @dataclass
@@ -49,16 +47,6 @@ class RunResult:
     message: str = ""
     waypoints_reached: int = 0
     extras: dict = field(default_factory=dict)
-
-
-def build_controller(config: RunConfig, vehicle: Vehicle) -> EMPC:
-    spec = ForecastSpec(control_period=config.control_period, periods=config.horizon_steps,
-                        max_dt=config.forecast_max_dt)
-    params = EMPCParams(ensemble=config.ensemble, rho=tuple(config.rho),
-                        spread=SpreadRule(config.spread, config.sigma0, config.spread_floor),
-                        selection=config.selection, perturb_goals=config.perturb_goals,
-                        svd_rtol=config.svd_rtol)
-    return EMPC(vehicle, spec, params)
 
 
 def simulate(config: RunConfig, on_cycle: Callable | None = None,
