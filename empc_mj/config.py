@@ -28,7 +28,8 @@ class RunConfig:
     duration: float = 100.0               # s of simulated flight
     control_period: float = 0.25          # s, delta T: one cycle, the plant's zero-order hold
     horizon_steps: int = 4                # N control periods in the forecast horizon
-    forecast_max_dt: float = 0.05         # s, the forecast's largest integrator step
+    forecast_max_dt: float = 0.125        # s, the forecast's largest integrator step
+    forecast_integrator: str = "rk4"      # "rk4" (4th order, integrate.py) or "mjx" (mjx.step)
     ensemble: int = 100                   # E members
     rho: tuple[float, ...] = (1e-3,) * NSTATE     # tolerance per performance variable
     sigma0: float = 0.01                  # prior spread per rotor (on a 0..12 command range)
@@ -87,6 +88,8 @@ class RunConfig:
             bad(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
         if not isinstance(self.controller_options, dict):
             bad("controller_options must be a JSON object")
+        if self.forecast_integrator not in ("rk4", "mjx"):
+            bad(f"forecast_integrator must be rk4 or mjx, got {self.forecast_integrator!r}")
         if self.spread not in SPREAD_RULES:
             bad(f"spread must be one of {', '.join(SPREAD_RULES)}, got {self.spread!r}")
         if not 0 < self.spread_floor <= 1:

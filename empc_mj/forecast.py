@@ -3,8 +3,10 @@
     x_N = F_N(x_0, u_0) = F(... F(F(x_0, u_0), u_0) ..., u_0)         (paper: N-step forecast)
     z_N = g(x_N, u_0)                                                  (performance projection)
 
-Each member's command is held for the whole horizon of N control periods; MJX integrates
-``substeps`` steps per period. ``jax.vmap`` runs the members side by side, ``lax.scan`` marches
+Each member's command is held for the whole horizon of N control periods; the forecast integrates
+``substeps`` steps per period, with the fourth-order RK4 of ``integrate.py`` over ``mjx.forward``
+(default, ``integrator="rk4"``) or with ``mjx.step`` and the model's own integrator
+(``integrator="mjx"``). ``jax.vmap`` runs the members side by side, ``lax.scan`` marches
 over the periods. The per-period states are returned, not only the terminal one, so that trajectory
 tracking (the paper's M^traj) can use the same rollouts.
 """
@@ -24,6 +26,7 @@ with contextlib.redirect_stdout(io.StringIO()):   # MJX prints a notice when war
     from mujoco import mjx
 
 from .errors import UserError
+from .integrate import JointLayout, rk4_step
 from .model import Vehicle
 from .plant import steps_per_period
 from .state import free_joint_to_state
@@ -36,6 +39,7 @@ class ForecastSpec:
     control_period: float   # s, one period of the zero-order hold
     periods: int            # N, horizon = N * control_period
     max_dt: float           # s, the forecast's largest integrator step
+    integrator: str = "rk4"   # "rk4": integrate.rk4_step; "mjx": mjx.step, the model's integrator
 
     @property
     def substeps(self) -> int:
@@ -72,10 +76,10 @@ def mjx_overrides(model: mujoco.MjModel) -> list[str]:
 
 
 def forecast_model(vehicle: Vehicle, spec: ForecastSpec) -> mujoco.MjModel:
-    """The controller's copy of the model: the plant's model and integrator on the forecast's
-    time grid (with ``mjx_overrides``). MJX's RK4 advances the free joint's quaternion to second
-    order, C MuJoCo's to fourth: at 50 ms steps the 1 s forecast sits ~3e-5 m from the plant,
-    at 5 ms ~2e-6."""
+    """The controller's copy of the model: the plant's model on the forecast's time grid (with
+    ``mjx_overrides``). With ``integrator="mjx"`` MJX's RK4 advances the free joint's quaternion
+    to second order, C MuJoCo's to fourth: at 50 ms steps the 1 s forecast sits ~3e-5 m from the
+    plant; the default ``"rk4"`` sits ~4e-6 m away at 125 ms steps (see integrate.py)."""
     model = mujoco.MjModel.from_xml_path(vehicle.path)
     model.opt.timestep = spec.dt
     mjx_overrides(model)
@@ -95,12 +99,19 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         msg = " ".join(str(exc).split())
         raise UserError(f"{vehicle.path}: the MJX forecast cannot use this model: {msg}") from None
     qa, va, substeps = vehicle.qpos_adr, vehicle.qvel_adr, spec.substeps
+    if spec.integrator == "rk4":
+        layout, dt = JointLayout(model), spec.dt
+        step = lambda _, d: rk4_step(mjx, mx, layout, d, dt)   # noqa: E731
+    elif spec.integrator == "mjx":
+        step = lambda _, d: mjx.step(mx, d)                     # noqa: E731
+    else:
+        raise UserError(f"unknown forecast integrator {spec.integrator!r} (rk4 or mjx)")
 
     def member(qpos, qvel, ctrl):                            # (nq,), (nv,), (nu,)
         data = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
 
         def period(data, _):
-            data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(mx, d), data)
+            data = jax.lax.fori_loop(0, substeps, step, data)
             return data, free_joint_to_state(data.qpos[qa:qa + 7], data.qvel[va:va + 6])
 
         _, states = jax.lax.scan(period, data, None, length=spec.periods)

@@ -18,14 +18,22 @@ def vehicle():
 
 @pytest.fixture(scope="session")
 def forecast_spec():
-    """The paper's horizon: 4 periods of 0.25 s, forecast integrated at the default 0.05 s."""
-    return ForecastSpec(control_period=0.25, periods=4, max_dt=0.05)
+    """The paper's horizon (4 periods of 0.25 s) on the MJX step's grid, 0.05 s."""
+    return ForecastSpec(control_period=0.25, periods=4, max_dt=0.05, integrator="mjx")
 
 
 @pytest.fixture(scope="session")
 def forecast(vehicle, forecast_spec):
-    """The jitted MJX forecast (float32); compiled on first call, shared by every test."""
+    """The jitted MJX forecast with ``mjx.step`` (float32); compiled once, shared."""
     return jax.jit(make_forecast(vehicle, forecast_spec))
+
+
+@pytest.fixture(scope="session")
+def rk4_forecast(vehicle):
+    """The controller's default forecast: the fourth-order RK4 over ``mjx.forward`` at
+    0.125 s, and the same at 0.05 s (to compare with C MuJoCo's RK4 on one grid)."""
+    return {dt: jax.jit(make_forecast(vehicle, ForecastSpec(0.25, 4, dt, integrator="rk4")))
+            for dt in (0.125, 0.05)}
 
 
 @pytest.fixture

@@ -1,5 +1,9 @@
 """The MJX forecast against C MuJoCo, and the compiled EMPC cycle.
 
+The controller's default forecast (``integrator="rk4"``: fourth-order RK4 over ``mjx.forward``)
+is checked against C MuJoCo's ``mj_step`` RK4 on the same grid and against the plant. The
+``integrator="mjx"`` path (``mjx.step``) is checked as follows.
+
 References: C MuJoCo (float64) on ``forecast_model`` (same model, same dt = 0.05 s): (1) its own
 ``mj_step`` (RK4); (2) the same physics (``mj_forward`` accelerations) integrated by the RK4
 scheme MJX implements (classical RK4 with the quaternion advanced by the exponential map of the
@@ -78,6 +82,31 @@ def case(vehicle, forecast_spec, forecast):
                 c_scheme=rollout(*args, mjx_scheme_step))
 
 
+def test_rk4_forecast_matches_c_mj_step(vehicle, case, rk4_forecast):
+    """Default integrator, 0.05 s grid: every per-period state of every member within 1e-5
+    relative of C MuJoCo's RK4 (both fourth order; float32 round-off dominates, ~1e-6)."""
+    out = np.asarray(rk4_forecast[0.05](case["qpos"], case["qvel"], case["U"]))
+    err = rel_err(out, case["c_step"])
+    print(f"RK4 forecast (float32) vs C mj_step at dt 0.05: max rel err {err.max():.2e}")
+    assert err.max() <= 1e-5
+
+
+def test_rk4_forecast_default_grid_against_the_plant(vehicle, case, rk4_forecast):
+    """Default forecast (RK4 at 0.125 s) against the plant (C MuJoCo, RK4 at 5 ms) for three
+    members: terminal position within 2e-5 m (measured ~4e-6 m; cf. ~3e-5 m for ``mjx.step``
+    at 0.05 s), every variable within 1e-4 (rho = 1e-3 sets the scale that matters)."""
+    out = np.asarray(rk4_forecast[0.125](case["qpos"], case["qvel"], case["U"]))
+    plant = Plant(vehicle, control_period=0.25)
+    for e in range(3):
+        plant.reset(X0)
+        for _ in range(out.shape[1]):
+            plant.step(case["U"][e])
+        d = np.abs(wrap_error(out[e, -1] - plant.state()))
+        print(f"member {e}: terminal |RK4 forecast(0.125 s) - plant(5 ms)| "
+              f"pos {d[:3].max():.1e} m, all {d.max():.1e}")
+        assert d[:3].max() <= 2e-5 and d.max() <= 1e-4
+
+
 def test_forecast_shape_and_dtype(case, forecast_spec):
     assert case["mjx"].shape == (E, forecast_spec.periods, 12)
     assert case["mjx"].dtype == np.float32
@@ -105,7 +134,8 @@ def test_forecast_matches_c_mj_step_at_plant_dt(vehicle, case):
     """On the plant's own grid (RK4, 5 ms) the MJX forecast equals C MuJoCo's ``mj_step``
     rollouts of the same member commands to 1e-5 relative: MJX's second-order quaternion
     update costs ~2e-6 there (measured), float32 ~1e-6."""
-    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=vehicle.model.opt.timestep)
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=vehicle.model.opt.timestep,
+                        integrator="mjx")
     assert spec.substeps == 50
     mjx_fine = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"],
                                                                  case["U"]))
@@ -123,7 +153,7 @@ sys.path.insert(0, sys.argv[1])
 import test_forecast as t
 from empc_mj.forecast import ForecastSpec, make_forecast
 from empc_mj.model import analyse
-v, spec = analyse(), ForecastSpec(control_period=0.25, periods=4, max_dt=0.05)
+v, spec = analyse(), ForecastSpec(control_period=0.25, periods=4, max_dt=0.05, integrator="mjx")
 U = np.array(json.loads(sys.argv[2]))
 qpos, qvel = t.state_to_free_joint(t.X0)
 out = np.asarray(jax.jit(make_forecast(v, spec))(qpos, qvel, U))
@@ -171,11 +201,12 @@ def test_forecast_grid_cost(vehicle, case):
     assert d_c.max() <= 1e-6
 
 
-def test_empc_cycle_compiles_once(vehicle, forecast_spec):
+def test_empc_cycle_compiles_once(vehicle):
     """Repeated cycles with new states, goals and keys reuse one compiled cycle; a second
     controller with the same configuration shares it."""
     params = C.EMPCParams(ensemble=16)
-    ctl = C.EMPC(vehicle, forecast_spec, params)
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # the climb default
+    ctl = C.EMPC(vehicle, spec, params)
     before = C.TRACE_COUNT["cycle"]
     st = ctl.init()
     rng = np.random.default_rng(3)
@@ -188,7 +219,7 @@ def test_empc_cycle_compiles_once(vehicle, forecast_spec):
         assert np.all(ctrl >= vehicle.ctrl_lo) and np.all(ctrl <= vehicle.ctrl_hi)
     assert C.TRACE_COUNT["cycle"] - before <= 1
     after = C.TRACE_COUNT["cycle"]
-    twin = C.EMPC(analyse(vehicle.path), forecast_spec, params)   # new Vehicle object
+    twin = C.EMPC(analyse(vehicle.path), spec, params)   # new Vehicle object
     twin.step(twin.init(), qpos, qvel, goal, jax.random.key(99))
     twin.step(st, qpos, qvel, goal, jax.random.key(100))
     assert C.TRACE_COUNT["cycle"] == after

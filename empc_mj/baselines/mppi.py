@@ -1,0 +1,106 @@
+"""MPPI: model predictive path integral control (Williams et al. 2017, "Information theoretic
+MPC for model-based reinforcement learning", ICRA), on EMPC's forecast, prior and objective.
+
+Each cycle: draw the first guess U (E, nu) exactly as EMPC does, forecast it, score every member
+with EMPC's performance index J (``common.objective``), and apply the exponentially weighted mean
+
+    w_e = exp(-(J_e - min J) / lambda) / sum_f exp(-(J_f - min J) / lambda),   u = sum_e w_e u_e.
+
+Commands are held over the horizon (one knot), so the "shift" of the nominal sequence is the
+identity: the next cycle is centred on the applied command, as in EMPC. Rollouts per cycle: E.
+
+Options (``controller_options``):
+
+* ``relative_temperature`` (default 0.1): lambda = 0.1 (max J - min J) over the members, i.e.
+  weights exp(-10 (J - min J) / (max J - min J)). J here is in whitened units and spans
+  O(1e2..1e6) over a manoeuvre, so no fixed lambda suits every phase; normalising by the cost
+  range is the scale-free choice of PI^2 (Theodorou, Buchli & Schaal 2010, JMLR 11, "h = 10").
+  MuJoCo MPC's MPPI planner uses a fixed lambda = 0.01 and hydrax's MPPI takes the temperature
+  as a required hyper-parameter (its examples use 1e-3..0.1); both are tuned for their own,
+  O(1) cost scales, which is why a fixed default is not carried over.
+* ``temperature`` (default null): a fixed lambda in units of J instead; setting it overrides
+  ``relative_temperature``. lambda -> 0 recovers predictive sampling's argmin.
+* ``include_nominal`` (default false): make member 0 the unperturbed centre (as predictive
+  sampling does). The paper-style prior (Williams et al.) samples every member.
+
+``CycleInfo.posterior_std`` is the weighted spread sqrt(sum_e w_e (u_e - u)^2) per actuator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+
+from ..sampling import SpreadRule
+from .common import (Option, SamplingController, boolean, cycle_info, next_state, objective,
+                     optional_positive_number, parse_options, positive_number,
+                     sample_ensemble, spread_from_config)
+
+OPTIONS = {
+    "relative_temperature": Option(0.1, positive_number,
+                                   "lambda as a fraction of the members' cost range"),
+    "temperature": Option(None, optional_positive_number, "fixed lambda (units of J)"),
+    "include_nominal": Option(False, boolean, "member 0 is the unperturbed centre"),
+}
+
+
+@dataclass(frozen=True)
+class MPPIParams:
+    ensemble: int = 100
+    rho: tuple[float, ...] = (1e-3,) * 12
+    spread: SpreadRule = SpreadRule()
+    relative_temperature: float = 0.1
+    temperature: float | None = None
+    include_nominal: bool = False
+
+
+def params_from_config(config) -> MPPIParams:
+    o = parse_options("mppi", config.controller_options, OPTIONS)
+    return MPPIParams(ensemble=config.ensemble, rho=tuple(config.rho),
+                      spread=spread_from_config(config), **o)
+
+
+def mppi_weights(J, temperature=None, relative_temperature=0.1):
+    """Normalised MPPI weights (E,) from costs J (E,); non-finite costs get weight 0.
+
+    lambda = ``temperature`` if given, else ``relative_temperature`` * (max J - min J) over the
+    finite costs. As lambda -> 0 the weights become one-hot on argmin J (ties share equally).
+    """
+    finite = jnp.isfinite(J)
+    j_min = jnp.min(jnp.where(finite, J, jnp.inf))
+    if temperature is None:
+        spread = jnp.max(jnp.where(finite, J, -jnp.inf)) - j_min
+        lam = relative_temperature * spread
+    else:
+        lam = jnp.asarray(temperature, J.dtype)
+    lam = jnp.maximum(lam, jnp.finfo(J.dtype).tiny)
+    w = jnp.where(finite, jnp.exp(-(J - j_min) / lam), 0.0)
+    return w / jnp.sum(w)
+
+
+def weighted_command(U, w):
+    """u = sum_e w_e u_e and the weighted spread per actuator, (nu,), (nu,)."""
+    u = w @ U
+    std = jnp.sqrt(jnp.maximum(w @ (U - u) ** 2, 0.0))
+    return u, std
+
+
+class MPPI(SamplingController):
+    name = "mppi"
+
+    def build_cycle(self, sh):
+        p = self.params
+
+        def cycle(state, qpos, qvel, goal, key):
+            U = sample_ensemble(key, state.center, state.sigma, sh.P, p.ensemble, sh.lo, sh.hi,
+                                p.include_nominal)
+            Z_hat = sh.forecast(qpos, qvel, U)[:, -1, :]                   # (E, 12)
+            goal = jnp.asarray(goal, U.dtype)
+            J = objective(U, Z_hat, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
+            w = mppi_weights(J, p.temperature, p.relative_temperature)
+            ctrl, post_std = weighted_command(U, w)
+            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, sh.nu)
+            return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
+
+        return cycle

@@ -1,0 +1,67 @@
+"""Predictive sampling (Howell et al. 2022, "Predictive Sampling: Real-time Behaviour Synthesis
+with MuJoCo", arXiv:2212.00541; MuJoCo MPC's default ``sampling`` planner), on EMPC's forecast,
+prior and objective.
+
+Each cycle: the nominal (the previously applied command; the trim on the first cycle) plus E - 1
+Gaussian perturbations of it drawn exactly as EMPC's first guess (``sampling.sample_prior``:
+sigma times the vehicle's perturbation basis), all forecast; the member with the lowest EMPC
+performance index J (``common.objective``) is applied and becomes the next nominal. Keeping the
+nominal among the candidates means the cost of the applied command never rises from one cycle's
+search to the next for the same state. Rollouts per cycle: E (nominal included).
+
+Options: none. The noise is the prior spread (``sigma0`` and the ``spread`` rule), as in
+MuJoCo MPC, where the planner's noise scale ("sampling_exploration") is a single number.
+
+``CycleInfo.posterior_std`` is the spread of the ensemble the winner was selected from (the
+selected "distribution" is a single point).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+
+from ..sampling import SpreadRule
+from .common import (SamplingController, cycle_info, next_state, objective, parse_options,
+                     sample_ensemble, spread_from_config)
+
+OPTIONS: dict = {}
+
+
+@dataclass(frozen=True)
+class PSParams:
+    ensemble: int = 100
+    rho: tuple[float, ...] = (1e-3,) * 12
+    spread: SpreadRule = SpreadRule()
+
+
+def params_from_config(config) -> PSParams:
+    parse_options("ps", config.controller_options, OPTIONS)
+    return PSParams(ensemble=config.ensemble, rho=tuple(config.rho),
+                    spread=spread_from_config(config))
+
+
+def best_member(U, J):
+    """The command with the lowest cost, (nu,) (the first one on ties)."""
+    return U[jnp.argmin(J)]
+
+
+class PredictiveSampling(SamplingController):
+    name = "ps"
+
+    def build_cycle(self, sh):
+        p = self.params
+
+        def cycle(state, qpos, qvel, goal, key):
+            U = sample_ensemble(key, state.center, state.sigma, sh.P, p.ensemble, sh.lo, sh.hi,
+                                nominal=True)
+            Z_hat = sh.forecast(qpos, qvel, U)[:, -1, :]                   # (E, 12)
+            goal = jnp.asarray(goal, U.dtype)
+            J = objective(U, Z_hat, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
+            ctrl = best_member(U, J)
+            post_std = jnp.std(U, axis=0, ddof=1)
+            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, sh.nu)
+            return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
+
+        return cycle
