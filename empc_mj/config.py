@@ -38,6 +38,7 @@ class RunConfig:
     selection: str = "median"             # how the plant's command is picked from U+
     perturb_goals: bool = False           # perturbed goals z_e ~ N(z, C_zz)
     svd_rtol: float = 0.0                 # truncate singular values below rtol * max
+    update_method: str = "svd"            # "svd" (paper) or "gram" (same result, see update.py)
     initial_state: tuple[float, ...] = ZERO_STATE
     waypoints: tuple[tuple[float, ...], ...] = ()   # goals in the paper's 12 variables
     switch_mae: float | None = None       # next waypoint when the 12-variable MAE drops below
@@ -96,6 +97,8 @@ class RunConfig:
             bad(f"spread_floor must be in (0, 1], got {self.spread_floor!r}")
         if self.selection not in SELECTIONS:
             bad(f"selection must be one of {', '.join(SELECTIONS)}, got {self.selection!r}")
+        if self.update_method not in ("svd", "gram"):
+            bad(f"update_method must be svd or gram, got {self.update_method!r}")
         if not 0 <= self.svd_rtol < 1:
             bad(f"svd_rtol must be in [0, 1), got {self.svd_rtol!r}")
         if not isinstance(self.record_every, int) or self.record_every < 1:

@@ -30,6 +30,7 @@ class EMPCParams:
     selection: str = "median"                # the paper's choice, robust to outliers
     perturb_goals: bool = False
     svd_rtol: float = 0.0
+    update_method: str = "svd"               # "svd" (the paper's) or "gram" (same, faster on GPU)
 
 
 class EMPCState(NamedTuple):
@@ -83,7 +84,7 @@ class EMPC:
             goal = jnp.asarray(goal, dtype)
             U_post = empc_update(U, Z_hat, goal, rho, angle_mask=mask, key=k_goal,
                                  perturb_goals=p.perturb_goals, svd_rtol=p.svd_rtol,
-                                 ctrl_lo=lo, ctrl_hi=hi)              # (E, nu)
+                                 ctrl_lo=lo, ctrl_hi=hi, method=p.update_method)  # (E, nu)
             ctrl = select(U_post, p.selection)                        # (nu,)
             post_std = jnp.std(U_post, axis=0, ddof=1)                # (nu,)
             new_state = EMPCState(center=ctrl,

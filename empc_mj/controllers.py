@@ -25,7 +25,7 @@ def build_empc(config, vehicle) -> EMPC:
     params = EMPCParams(ensemble=config.ensemble, rho=tuple(config.rho),
                         spread=SpreadRule(config.spread, config.sigma0, config.spread_floor),
                         selection=config.selection, perturb_goals=config.perturb_goals,
-                        svd_rtol=config.svd_rtol)
+                        svd_rtol=config.svd_rtol, update_method=config.update_method)
     return EMPC(vehicle, forecast_spec(config), params)
 
 

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 
 def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goals=False,
-                svd_rtol=0.0, ctrl_lo=None, ctrl_hi=None):
+                svd_rtol=0.0, ctrl_lo=None, ctrl_hi=None, method="svd"):
     r"""Posterior control ensemble U+ from prior U and forecast Z_hat (pure, jit-able).
 
     The performance index (paper, "Ensemble Control") is
@@ -45,6 +45,10 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
       svd_rtol: drop singular values below ``svd_rtol * Sigma_max`` (paper: "one may truncate
         the eigenspectrum"); 0 keeps them all.
       ctrl_lo, ctrl_hi: (nu,) actuator bounds; the posterior is clipped to them.
+      method: "svd" (the paper's square-root form) or "gram": the same W and Sigma from the
+        eigendecomposition of the small (O, O) matrix S^T S = W Sigma^2 W^T, so that
+        V Sigma (Sigma^2 + I)^{-1} W^T = S W (Sigma^2 + I)^{-1} W^T. Identical in exact
+        arithmetic; cheaper where a tall SVD is slow (GPUs, large E).
 
     Returns:
       (E, nu) posterior control ensemble U+.
@@ -55,12 +59,21 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
     if perturb_goals:
         D = D + jax.random.normal(key, D.shape, D.dtype)            # z_e = z + rho * eps_e
 
-    V, sig, Wt = jnp.linalg.svd(S, full_matrices=False)            # S = V diag(sig) Wt
-    gain = sig / (sig ** 2 + 1.0)                                   # Sigma (Sigma^2 + I)^{-1}
-    if svd_rtol > 0.0:
-        gain = jnp.where(sig > svd_rtol * sig[0], gain, 0.0)
-    # (M_N - I)^T A without forming the (E, E) message: O(E * O) memory at any E.
-    U_post = U + ((D @ Wt.T) * gain) @ (V.T @ A)                    # (E, nu)
+    if method == "svd":
+        V, sig, Wt = jnp.linalg.svd(S, full_matrices=False)        # S = V diag(sig) Wt
+        gain = sig / (sig ** 2 + 1.0)                               # Sigma (Sigma^2 + I)^{-1}
+        if svd_rtol > 0.0:
+            gain = jnp.where(sig > svd_rtol * sig[0], gain, 0.0)
+        # (M_N - I)^T A without forming the (E, E) message: O(E * O) memory at any E.
+        U_post = U + ((D @ Wt.T) * gain) @ (V.T @ A)                # (E, nu)
+    elif method == "gram":
+        lam, W = jnp.linalg.eigh(S.T @ S)                           # Sigma^2, W (ascending)
+        inv = 1.0 / (lam + 1.0)
+        if svd_rtol > 0.0:
+            inv = jnp.where(lam > svd_rtol ** 2 * lam[-1], inv, 0.0)
+        U_post = U + ((D @ W) * inv) @ (W.T @ (S.T @ A))            # (E, nu)
+    else:
+        raise ValueError(f"unknown method {method!r}")
     if ctrl_lo is not None or ctrl_hi is not None:
         U_post = jnp.clip(U_post, ctrl_lo, ctrl_hi)
     return U_post

@@ -223,3 +223,19 @@ def test_empc_cycle_compiles_once(vehicle):
     twin.step(twin.init(), qpos, qvel, goal, jax.random.key(99))
     twin.step(st, qpos, qvel, goal, jax.random.key(100))
     assert C.TRACE_COUNT["cycle"] == after
+
+
+def test_gram_update_path_gives_the_same_command(vehicle):
+    """One EMPC cycle (float32, E = 16, from a tilted moving state toward a goal 1 m away) with
+    the Gram fast path and with the SVD: commands within 1e-4 N of each other (float32 on the
+    squared spectrum; the command moves ~1 N off hover here)."""
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
+    qpos, qvel = state_to_free_joint(X0)
+    goal = np.zeros(12)
+    goal[:3] = X0[:3] + 1.0
+    out = {}
+    for method in ("svd", "gram"):
+        ctl = C.EMPC(vehicle, spec, C.EMPCParams(ensemble=16, update_method=method))
+        out[method], _, _ = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(5))
+    assert np.abs(out["svd"] - vehicle.trim).max() > 0.1
+    np.testing.assert_allclose(out["gram"], out["svd"], atol=1e-4)

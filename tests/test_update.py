@@ -44,7 +44,7 @@ def kalman_reference(U, Z, Z_goal, rho):
     return U + (Z_goal - Z) @ K.T
 
 
-_update = jax.jit(empc_update, static_argnames=("perturb_goals", "svd_rtol"))
+_update = jax.jit(empc_update, static_argnames=("perturb_goals", "svd_rtol", "method"))
 
 
 def update(U, Z, z, rho, **kw):
@@ -59,9 +59,11 @@ def rel_to_correction(U_post, U_ref, U):
 @pytest.mark.parametrize("O", [12])
 @pytest.mark.parametrize("E", [3, 5, 10, 100])
 @pytest.mark.parametrize("perturb", [False, True])
-def test_matches_explicit_covariance_form(E, O, perturb):
-    """Square-root (SVD) form == explicit-covariance form to 1e-6 relative to the correction.
-    Float64 round-off through a solve of condition <~ 1e5 is ~1e-11, so 1e-6 is ample."""
+@pytest.mark.parametrize("method", ["svd", "gram"])
+def test_matches_explicit_covariance_form(E, O, perturb, method):
+    """Square-root (SVD) form, and its Gram-eigendecomposition fast path, == explicit-covariance
+    form to 1e-6 relative to the correction. Float64 round-off through a solve of condition
+    <~ 1e5 is ~1e-11 (the Gram path squares it: ~1e-8), so 1e-6 is ample."""
     rng = np.random.default_rng(100 * E + O + perturb)
     G, c, L, _, rho, u_bar, z = linear_problem(rng, O)
     U = u_bar + rng.normal(size=(E, NU)) @ L.T
@@ -70,7 +72,7 @@ def test_matches_explicit_covariance_form(E, O, perturb):
     Z_goal = np.broadcast_to(z, (E, O))
     if perturb:   # the same draw the update makes: N(0, 1) of D's shape, scaled by rho
         Z_goal = z + rho * np.asarray(jax.random.normal(key, (E, O), jnp.float64))
-    got = update(U, Z, z, rho, key=key, perturb_goals=perturb)
+    got = update(U, Z, z, rho, key=key, perturb_goals=perturb, method=method)
     assert got.dtype == np.float64
     assert rel_to_correction(got, kalman_reference(U, Z, Z_goal, rho), U) <= 1e-6
 
@@ -130,7 +132,8 @@ def test_perturbed_goals_give_the_posterior_covariance():
 
 
 @pytest.mark.parametrize("keep", [1, 2])
-def test_svd_truncation(keep):
+@pytest.mark.parametrize("method", ["svd", "gram"])
+def test_svd_truncation(keep, method):
     """svd_rtol between sigma_keep+1 / sigma_1 and sigma_keep / sigma_1 keeps only the leading
     ``keep`` directions: U+ - U = D W_k diag(s/(s^2+1)) V_k^T A (explicit SVD here), which has
     rank ``keep``. Float64: agreement to 1e-9 relative."""
@@ -147,7 +150,7 @@ def test_svd_truncation(keep):
     D = (z - Z) / rho
     k = slice(0, keep)
     ref = U + ((D @ Wt[k].T) * (sig[k] / (sig[k] ** 2 + 1))) @ V[:, k].T @ A
-    got = update(U, Z, z, rho, svd_rtol=rtol)
+    got = update(U, Z, z, rho, svd_rtol=rtol, method=method)
     assert rel_to_correction(got, ref, U) <= 1e-9
     s = np.linalg.svd(got - U, compute_uv=False)
     assert np.all(s[keep:] <= 1e-10 * s[0])
