@@ -44,11 +44,13 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores; jax {jax.__version__} on {dev.platform} ({dev.device_kind})"
 
 
-def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25, forecast_dt=0.05,
-                   repeats=20, threads=None, model=None) -> list[dict]:
+def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
+                   forecast_dt=0.125, repeats=20, threads=None, model=None, integrator="rk4",
+                   update_method="svd") -> list[dict]:
     vehicle = analyse(model or DEFAULT_MODEL)
     periods = max(1, int(round(horizon / control_period)))
-    spec = ForecastSpec(control_period=control_period, periods=periods, max_dt=forecast_dt)
+    spec = ForecastSpec(control_period=control_period, periods=periods, max_dt=forecast_dt,
+                        integrator=integrator)
     mj_model = forecast_model(vehicle, spec)
     nstep = periods * spec.substeps
     threads = threads or os.cpu_count() or 1
@@ -61,7 +63,7 @@ def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25, 
     goal = np.array([1.0, 1.0, 1.0, 0, 0, np.pi / 2] + [0.0] * 6)
     rows = []
     for E in ensembles:
-        ctl = EMPC(vehicle, spec, EMPCParams(ensemble=E))
+        ctl = EMPC(vehicle, spec, EMPCParams(ensemble=E, update_method=update_method))
         state = ctl.init()
         key = jax.random.key(0)
         project = _median_time(lambda: ctl.step(state, qpos, qvel, goal, key), repeats)
@@ -73,7 +75,8 @@ def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25, 
         native = _median_time(lambda: rollout.rollout(mj_model, datas, init, control,
                                                       state=out), repeats)
         rows.append({"ensemble": E, "horizon_s": periods * control_period,
-                     "forecast_dt_s": spec.dt, "steps": nstep, "project_s": project,
+                     "forecast_dt_s": spec.dt, "steps": nstep, "integrator": integrator,
+                     "update_method": update_method, "project_s": project,
                      "native_s": native, "ratio": project / native, "native_threads": threads,
                      "machine": machine()})
     return rows
@@ -84,7 +87,8 @@ def print_table(rows: list[dict]) -> None:
         return
     print(f"machine: {rows[0]['machine']}")
     print(f"horizon {rows[0]['horizon_s']} s, forecast dt {rows[0]['forecast_dt_s']:.4g} s "
-          f"({rows[0]['steps']} steps), native threads {rows[0]['native_threads']}")
+          f"({rows[0]['steps']} steps, {rows[0]['integrator']}, update {rows[0]['update_method']}),"
+          f" native threads {rows[0]['native_threads']}")
     print(f"{'E':>7} {'EMPC cycle [ms]':>16} {'native rollout [ms]':>20} {'ratio':>7}")
     for r in rows:
         print(f"{r['ensemble']:>7} {1e3 * r['project_s']:>16.3f} {1e3 * r['native_s']:>20.3f} "

@@ -1,4 +1,5 @@
-"""Command line: ``empc-mj run``, ``empc-mj bench``, ``empc-mj figures``, ``empc-mj list``.
+"""Command line: ``empc-mj run``, ``empc-mj bench``, ``empc-mj figures``, ``empc-mj list``,
+``empc-mj compare``.
 
 Bad input gets one line on stderr and exit status 2, never a traceback.
 """
@@ -52,7 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--ensemble", "-E", type=int, nargs="+", default=[16, 100, 1024])
     b.add_argument("--horizon", type=float, default=1.0, help="forecast horizon, s")
     b.add_argument("--control-period", type=float, default=0.25)
-    b.add_argument("--forecast-dt", type=float, default=0.05, help="forecast integrator step, s")
+    b.add_argument("--forecast-dt", type=float, default=0.125, help="forecast integrator step, s")
+    b.add_argument("--integrator", choices=["rk4", "mjx"], default="rk4",
+                   help="forecast integrator (see README: Accuracy of the forecast)")
+    b.add_argument("--update-method", choices=["svd", "gram"], default="svd")
     b.add_argument("--repeats", type=int, default=20)
     b.add_argument("--threads", type=int, default=None, help="native rollout threads (default: all cores)")
     b.add_argument("--model", help="MJCF file (default: the paper's quadrotor)")
@@ -62,6 +66,21 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("run_dir")
 
     sub.add_parser("list", help="list scenarios and shipped models")
+
+    c = sub.add_parser("compare", help="EMPC vs the sampling baselines over seeds; writes "
+                       "runs/compare-<timestamp>/ (table.md, results.json, plots)")
+    c.add_argument("--scenarios", default="climb,waypoints", help="comma-separated scenarios")
+    c.add_argument("--controllers", default="empc,mppi,ps,cem",
+                   help="comma-separated controllers")
+    c.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 per scenario x controller")
+    c.add_argument("--model", help="MJCF file of the multirotor (default: the paper's quadrotor)")
+    c.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    c.add_argument("--ensemble", "-E", type=int, help="ensemble size E (default: the scenario's)")
+    c.add_argument("--out", help="output folder (default runs/compare-<timestamp>/)")
+    c.add_argument("--option", action="append", default=[], metavar="CONTROLLER.KEY=VALUE",
+                   help="a baseline's controller_options entry, VALUE in JSON "
+                        "(e.g. --option ps.noise_scale=30; '*.KEY=VALUE' for every baseline)")
+    c.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     return p
 
 
@@ -137,12 +156,26 @@ def cmd_bench(args) -> int:
     from .bench import bench_forecast, print_table
     rows = bench_forecast(ensembles=args.ensemble, horizon=args.horizon,
                           control_period=args.control_period, forecast_dt=args.forecast_dt,
-                          repeats=args.repeats, threads=args.threads, model=args.model)
+                          repeats=args.repeats, threads=args.threads, model=args.model,
+                          integrator=args.integrator, update_method=args.update_method)
     if args.json:
         for row in rows:
             print(json.dumps(row))
     else:
         print_table(rows)
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from .compare import CompareSpec, parse_list, parse_option_items, run_compare
+    controllers = parse_list(args.controllers, "controllers")
+    spec = CompareSpec(scenarios=parse_list(args.scenarios, "scenarios"),
+                       controllers=controllers, seeds=args.seeds, model=args.model,
+                       duration=args.duration, ensemble=args.ensemble,
+                       options=parse_option_items(args.option, controllers))
+    _, out = run_compare(spec, out=args.out, progress=not args.quiet)
+    print((out / "table.md").read_text())
+    print(f"compare folder: {out}")
     return 0
 
 
@@ -162,7 +195,7 @@ def main(argv=None) -> int:
         args = build_parser().parse_args(argv)
         enable_compilation_cache()
         return {"run": cmd_run, "bench": cmd_bench, "figures": cmd_figures,
-                "list": cmd_list}[args.command](args)
+                "list": cmd_list, "compare": cmd_compare}[args.command](args)
     except UserError as exc:
         print(f"empc-mj: error: {exc}", file=sys.stderr)
         return 2

@@ -43,8 +43,8 @@ class CycleInfo(NamedTuple):
     prior_sigma: jax.Array       # () the spread the prior was drawn with
     forecast_pos: jax.Array      # (E, 3) members' positions at the horizon
     forecast_mean: jax.Array     # (12,) ensemble-mean terminal state
-    weakest_singular: jax.Array  # () nu-th whitened singular value: the weakest controllable
-                                 #    direction's spread in units of rho (>> 1 is healthy)
+    weakest_singular: jax.Array  # () k-th whitened singular value (k = perturbed directions,
+                                 #    4): the weakest one's spread in units of rho (>> 1 healthy)
 
 
 _CACHE: dict = {}
@@ -92,7 +92,7 @@ class EMPC:
             sv = jnp.linalg.svd(whitened_anomalies(Z_hat, rho, mask), compute_uv=False)
             info = CycleInfo(posterior_std=post_std, prior_sigma=state.sigma,
                              forecast_pos=Z_hat[:, POS], forecast_mean=Z_hat.mean(axis=0),
-                             weakest_singular=sv[min(v.nu, sv.shape[0]) - 1])
+                             weakest_singular=sv[min(P.shape[1], sv.shape[0]) - 1])
             return ctrl, new_state, info
 
         return cycle

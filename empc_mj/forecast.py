@@ -21,6 +21,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 
 with contextlib.redirect_stdout(io.StringIO()):   # MJX prints a notice when warp is absent
     from mujoco import mjx
@@ -64,7 +65,7 @@ def mjx_overrides(model: mujoco.MjModel) -> list[str]:
     """
     notes = []
     integ = model.opt.integrator
-    fluid = model.opt.density > 0 or model.opt.viscosity > 0
+    fluid = model.opt.density > 0 or model.opt.viscosity > 0 or bool(np.any(model.opt.wind))
     if integ == mujoco.mjtIntegrator.mjINT_IMPLICIT or (
             integ == mujoco.mjtIntegrator.mjINT_IMPLICITFAST and fluid):
         name = mujoco.mjtIntegrator(integ).name.removeprefix("mjINT_").lower()
@@ -97,7 +98,8 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         mx = mjx.put_model(model)
     except Exception as exc:
         msg = " ".join(str(exc).split())
-        raise UserError(f"{vehicle.path}: the MJX forecast cannot use this model: {msg}") from None
+        raise UserError(f"{vehicle.path}: the MJX forecast cannot use this model "
+                        f"(unsupported by MJX: {msg})") from None
     qa, va, substeps = vehicle.qpos_adr, vehicle.qvel_adr, spec.substeps
     if spec.integrator == "rk4":
         layout, dt = JointLayout(model), spec.dt

@@ -6,7 +6,9 @@ Conventions a model must follow (models/README.md has a worked example): one fre
 carries every actuator; each actuator has a ``ctrlrange``, no activation dynamics, a fixed gain
 and at most a constant bias, and acts through a site on that body (``gear`` = force and torque
 axes in the site frame, e.g. ``0 0 1 0 0 c`` for a rotor with yaw reaction c) or directly on the
-free joint (``gear`` = a 6-vector wrench).
+free joint (``gear`` = a 6-vector: only its torque part, which acts in the body frame, is
+allowed; the force part acts in the world frame and would not tilt with the vehicle). The
+vehicle is one rigid body: no other joints below its free joint.
 """
 
 from __future__ import annotations
@@ -89,6 +91,9 @@ def _actuated_body(model, i: int, path) -> int:
     if trn == mujoco.mjtTrn.mjTRN_SITE and model.actuator_trnid[i, 1] < 0:
         return int(model.site_bodyid[target])
     if trn == mujoco.mjtTrn.mjTRN_JOINT and model.jnt_type[target] == mujoco.mjtJoint.mjJNT_FREE:
+        if np.any(model.actuator_gear[i, :3] != 0):
+            raise UserError(f"{path}: actuator {name!r} pushes the free joint with a world-frame "
+                            "force, which does not tilt with the vehicle; put thrust on a site")
         return int(model.jnt_bodyid[target])
     raise UserError(f"{path}: actuator {name!r}: unsupported transmission (use a site on the "
                     "vehicle, or the vehicle's free joint)")
@@ -172,6 +177,12 @@ def analyse(path: str | Path = DEFAULT_MODEL) -> Vehicle:
         names = ", ".join(model.body(b).name or str(b) for b in sorted(roots))
         raise UserError(f"{path}: the actuators move several free bodies ({names}); expected one")
     body = roots.pop()
+    inner = [j for j in range(model.njnt) if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE
+             and _free_root(model, int(model.jnt_bodyid[j])) == body]
+    if inner:
+        names = ", ".join(model.joint(j).name or str(j) for j in inner)
+        raise UserError(f"{path}: the vehicle has joints besides its free joint ({names}); "
+                        "it must be one rigid body")
     joint = model.body_jntadr[body]
     qpos_adr, qvel_adr = int(model.jnt_qposadr[joint]), int(model.jnt_dofadr[joint])
     lo = model.actuator_ctrlrange[:, 0].astype(float).copy()

@@ -14,6 +14,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .config import RunConfig
+from .controllers import build_controller
 from .forecast import mjx_overrides
 from .metrics import compute_metrics
 from .model import analyse
@@ -34,6 +35,7 @@ def draw_figures(traj, config: RunConfig, vehicle, out_dir: Path) -> list[Path]:
 def execute(config: RunConfig, out: str | None = None, progress: bool = True,
             announce=print) -> tuple[RunResult, Path]:
     vehicle = analyse(config.model)
+    controller = build_controller(config, vehicle)   # fails on what MJX cannot handle, early
     run_dir = new_run_dir(config, out)
     write_config(run_dir, config, vehicle)
     announce(f"model {vehicle.path}: {vehicle.nu} actuators, mass {vehicle.mass:g} kg, "
@@ -57,7 +59,7 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
         bar.update(1)
 
     try:
-        result = simulate(config, on_cycle=on_cycle, vehicle=vehicle)
+        result = simulate(config, on_cycle=on_cycle, vehicle=vehicle, controller=controller)
     finally:
         bar.close()
         if recorder is not None:

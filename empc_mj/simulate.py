@@ -50,7 +50,7 @@ class RunResult:
 
 
 def simulate(config: RunConfig, on_cycle: Callable | None = None,
-             vehicle: Vehicle | None = None) -> RunResult:
+             vehicle: Vehicle | None = None, controller=None) -> RunResult:
     """Fly ``config``; a run is fully determined by the config (seed included).
 
     ``on_cycle(k, t, state, ctrl, goal, info: CycleInfo, schedule)`` is called after each cycle.
@@ -60,7 +60,7 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
     vehicle = vehicle or analyse(config.model)
     plant = Plant(vehicle, config.control_period)
     plant.reset(np.asarray(config.initial_state))
-    controller = build_controller(config, vehicle)
+    controller = controller or build_controller(config, vehicle)
     schedule = GoalSchedule(config.waypoints, config.switch_mae)
     cstate = controller.init()
     base_key = jax.random.key(config.seed)

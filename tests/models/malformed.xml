@@ -1,0 +1,7 @@
+<!-- Malformed XML: the body element is never closed. -->
+<mujoco>
+  <worldbody>
+    <body name="quad">
+      <freejoint/>
+  </worldbody>
+</mujoco>
