@@ -69,6 +69,7 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
     metrics = compute_metrics(result.trajectory, config, wall_time_s=result.wall_time_s,
                               waypoints_reached=result.waypoints_reached)
     metrics["status"] = result.status
+    metrics["compile_time_s"] = result.compile_time_s
     write_json(run_dir / "metrics.json", metrics)
     if config.figures and len(result.trajectory.t):
         draw_figures(result.trajectory, config, vehicle, run_dir / "figures")
@@ -81,7 +82,8 @@ def summary(m: dict) -> str:
         v = m.get(key)
         return "n/a" if v is None else fmt.format(v) + unit
     lines = [f"{m['cycles']} cycles in {f('wall_time_s', '{:.1f}', ' s')} "
-             f"({f('real_time_factor', '{:.1f}', 'x')} real time), status {m.get('status', '?')}",
+             f"({f('real_time_factor', '{:.1f}', 'x')} real time; compile "
+             f"{f('compile_time_s', '{:.1f}', ' s')}), status {m.get('status', '?')}",
              f"settle time {f('settle_time_s', '{:.2f}', ' s')}, final position error "
              f"{f('final_pos_err_m', unit=' m')}, final yaw error {f('final_yaw_err_rad', unit=' rad')}, "
              f"final MAE {f('final_mae')}",

@@ -7,7 +7,7 @@ Side effects stay at the edges: ``simulate`` returns arrays; a per-cycle ``on_cy
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import jax
@@ -42,11 +42,11 @@ class RunResult:
     config: RunConfig
     vehicle: Vehicle
     trajectory: Trajectory
-    wall_time_s: float
-    status: str = "ok"                       # "ok" or "diverged"
+    wall_time_s: float                       # the closed loop, compilation excluded
+    compile_time_s: float = 0.0              # first call of the cycle (compile or cache load)
+    status: str = "ok"                       # "ok", "diverged" or "interrupted"
     message: str = ""
     waypoints_reached: int = 0
-    extras: dict = field(default_factory=dict)
 
 
 def simulate(config: RunConfig, on_cycle: Callable | None = None,
@@ -67,6 +67,11 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
     K, nu = config.cycles, vehicle.nu
     rows = {name: [] for name in Trajectory.__dataclass_fields__}
     status, message, t = "ok", "", 0.0
+    # Compile (or load from the persistent cache) outside the timed loop: the cycle is pure, so
+    # a call on the initial state changes nothing.
+    start = time.perf_counter()
+    controller.step(cstate, plant.qpos, plant.qvel, np.asarray(config.waypoints[0]), base_key)
+    compile_s = time.perf_counter() - start
     start = time.perf_counter()
     try:
         for k in range(K):
@@ -99,4 +104,5 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
                          if v else np.zeros(empty.get(n, (0,)))
                          for n, v in rows.items()})
     return RunResult(config=config, vehicle=vehicle, trajectory=traj, wall_time_s=wall,
-                     status=status, message=message, waypoints_reached=schedule.reached)
+                     compile_time_s=compile_s, status=status, message=message,
+                     waypoints_reached=schedule.reached)
