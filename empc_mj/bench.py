@@ -1,5 +1,6 @@
-"""Benchmarks: one EMPC cycle (forecast + update + selection) against native ``mujoco.rollout``
-doing the same rollouts (same model, time step, horizon and members) in the same process.
+"""Benchmarks: one EMPC cycle (sampling + forecast + update + selection, host round trip
+included) and the forecast alone, against native ``mujoco.rollout`` doing the same rollouts (same
+model, integrator step, horizon and members; C MuJoCo's RK4) in the same process.
 
 Times are medians over ``repeats`` after warm-up (compilation excluded). Not a test: the suite
 checks correctness only.
@@ -18,7 +19,7 @@ import numpy as np
 from mujoco import rollout
 
 from .controller import EMPC, EMPCParams
-from .forecast import ForecastSpec, forecast_model
+from .forecast import ForecastSpec, forecast_model, make_forecast
 from .model import DEFAULT_MODEL, analyse
 
 
@@ -67,6 +68,10 @@ def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
         state = ctl.init()
         key = jax.random.key(0)
         project = _median_time(lambda: ctl.step(state, qpos, qvel, goal, key), repeats)
+        fc = jax.jit(make_forecast(vehicle, spec))
+        U_dev = jax.numpy.asarray(vehicle.trim + 0.01 * np.random.default_rng(1).standard_normal(
+            (E, vehicle.nu)), jax.numpy.result_type(float))
+        forecast_only = _median_time(lambda: fc(qpos, qvel, U_dev).block_until_ready(), repeats)
         rng = np.random.default_rng(0)
         U = vehicle.trim + 0.01 * rng.standard_normal((E, vehicle.nu))
         control = np.repeat(U[:, None, :], nstep, axis=1)            # (E, nstep, nu) held
@@ -77,6 +82,7 @@ def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
         rows.append({"ensemble": E, "horizon_s": periods * control_period,
                      "forecast_dt_s": spec.dt, "steps": nstep, "integrator": integrator,
                      "update_method": update_method, "project_s": project,
+                     "forecast_s": forecast_only, "forecast_ratio": forecast_only / native,
                      "native_s": native, "ratio": project / native, "native_threads": threads,
                      "machine": machine()})
     return rows
@@ -89,7 +95,8 @@ def print_table(rows: list[dict]) -> None:
     print(f"horizon {rows[0]['horizon_s']} s, forecast dt {rows[0]['forecast_dt_s']:.4g} s "
           f"({rows[0]['steps']} steps, {rows[0]['integrator']}, update {rows[0]['update_method']}),"
           f" native threads {rows[0]['native_threads']}")
-    print(f"{'E':>7} {'EMPC cycle [ms]':>16} {'native rollout [ms]':>20} {'ratio':>7}")
+    print(f"{'E':>7} {'EMPC cycle [ms]':>16} {'forecast [ms]':>14} {'native rollout [ms]':>20} "
+          f"{'cycle/native':>13} {'forecast/native':>16}")
     for r in rows:
-        print(f"{r['ensemble']:>7} {1e3 * r['project_s']:>16.3f} {1e3 * r['native_s']:>20.3f} "
-              f"{r['ratio']:>7.2f}")
+        print(f"{r['ensemble']:>7} {1e3 * r['project_s']:>16.3f} {1e3 * r['forecast_s']:>14.3f} "
+              f"{1e3 * r['native_s']:>20.3f} {r['ratio']:>13.2f} {r['forecast_ratio']:>16.2f}")

@@ -1,0 +1,60 @@
+"""Scaling curves of the EMPC cycle: time vs ensemble size and vs horizon, beside native
+``mujoco.rollout`` on the same rollouts, written as JSON rows and a plot.
+
+    python scripts/scaling.py --out docs/scaling-cpu [--ensembles 16 64 ...] [--horizons 0.5 1 2 4]
+
+Each point is ``empc_mj.bench.bench_forecast`` (median over repeats after warm-up).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from matplotlib.figure import Figure
+
+from empc_mj.bench import bench_forecast
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True, help="output prefix: writes PREFIX.jsonl, PREFIX.png")
+    p.add_argument("--ensembles", type=int, nargs="+", default=[16, 64, 256, 1024, 4096, 16384])
+    p.add_argument("--horizons", type=float, nargs="+", default=[0.5, 1.0, 2.0, 4.0])
+    p.add_argument("--horizon-ensemble", type=int, default=1024)
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--update-method", default="svd")
+    a = p.parse_args(argv)
+    rows = [dict(r, sweep="ensemble") for r in bench_forecast(
+        ensembles=a.ensembles, repeats=a.repeats, update_method=a.update_method)]
+    for h in a.horizons:
+        rows += [dict(r, sweep="horizon") for r in bench_forecast(
+            ensembles=[a.horizon_ensemble], horizon=h, repeats=a.repeats,
+            update_method=a.update_method)]
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+    fig = Figure(figsize=(10, 4), dpi=100, layout="constrained")
+    for ax, sweep, key, label in ((fig.add_subplot(1, 2, 1), "ensemble", "ensemble", "ensemble size E"),
+                                  (fig.add_subplot(1, 2, 2), "horizon", "horizon_s", "horizon [s]")):
+        pts = [r for r in rows if r["sweep"] == sweep]
+        x = [r[key] for r in pts]
+        ax.loglog(x, [1e3 * r["project_s"] for r in pts], "o-", label="EMPC cycle (MJX)")
+        ax.loglog(x, [1e3 * r["native_s"] for r in pts], "s--",
+                  label=f"native mujoco.rollout ({pts[0]['native_threads']} threads)")
+        ax.set_xlabel(label)
+        ax.set_ylabel("time per cycle [ms]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.set_title("vs E (1 s horizon)" if sweep == "ensemble"
+                     else f"vs horizon (E = {a.horizon_ensemble})")
+        ax.legend(fontsize=8)
+    fig.suptitle(f"EMPC cycle scaling — {rows[0]['machine']}", fontsize=9)
+    fig.savefig(out.with_suffix(".png"))
+    print(out.with_suffix(".png"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
