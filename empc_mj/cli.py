@@ -72,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--scenarios", default="climb,waypoints", help="comma-separated scenarios")
     c.add_argument("--controllers", default="empc,mppi,ps,cem",
                    help="comma-separated controllers")
-    c.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 per scenario x controller")
+    c.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per scenario x controller")
     c.add_argument("--model", help="MJCF file of the multirotor (default: the paper's quadrotor)")
     c.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     c.add_argument("--ensemble", "-E", type=int, help="ensemble size E (default: the scenario's)")

@@ -84,11 +84,12 @@ class RunConfig:
             bad(f"waypoints must be a non-empty list of {NSTATE}-vectors")
         if self.switch_mae is not None and not self.switch_mae > 0:
             bad(f"switch_mae must be positive or null, got {self.switch_mae!r}")
-        from .controllers import CONTROLLERS
+        from .controllers import CONTROLLERS, check_options
         if self.controller not in CONTROLLERS:
             bad(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
         if not isinstance(self.controller_options, dict):
             bad("controller_options must be a JSON object")
+        check_options(self)
         if self.forecast_integrator not in ("rk4", "mjx"):
             bad(f"forecast_integrator must be rk4 or mjx, got {self.forecast_integrator!r}")
         if self.spread not in SPREAD_RULES:

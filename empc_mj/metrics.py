@@ -49,8 +49,18 @@ def _f(x):
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-def compute_metrics(traj, config, *, wall_time_s: float, waypoints_reached: int) -> dict:
-    """All metrics of a run as a JSON-able dict."""
+def control_effort(ctrl, trim, control_period: float) -> float:
+    """sum_k ||u_k - trim||^2 dT over the cycles (N^2 s for thrust commands)."""
+    ctrl = np.asarray(ctrl, float)
+    if ctrl.size == 0:
+        return 0.0
+    return float(np.sum((ctrl.reshape(len(ctrl), -1) - np.asarray(trim, float)) ** 2)
+                 * control_period)
+
+
+def compute_metrics(traj, config, *, wall_time_s: float, waypoints_reached: int,
+                    trim=None) -> dict:
+    """All metrics of a run as a JSON-able dict (``control_effort`` when ``trim`` is given)."""
     t, x, g = traj.t, traj.state, traj.goal
     K = len(t)
     m = {"cycles": K, "ensemble": config.ensemble, "horizon_s": config.horizon,
@@ -79,6 +89,8 @@ def compute_metrics(traj, config, *, wall_time_s: float, waypoints_reached: int)
         "min_prior_sigma": float(traj.prior_sigma.min()),
         "min_weakest_singular": float(traj.weakest_singular.min()),
     })
+    if trim is not None:
+        m["control_effort"] = control_effort(traj.ctrl, trim, config.control_period)
     if len(W) > 1:
         m.update(waypoint_metrics(t, x, wp, W, waypoints_reached, config.control_period))
     return m

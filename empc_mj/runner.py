@@ -67,7 +67,7 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
 
     result.trajectory.save(run_dir / "trajectory.npz")
     metrics = compute_metrics(result.trajectory, config, wall_time_s=result.wall_time_s,
-                              waypoints_reached=result.waypoints_reached)
+                              waypoints_reached=result.waypoints_reached, trim=vehicle.trim)
     metrics["status"] = result.status
     metrics["compile_time_s"] = result.compile_time_s
     write_json(run_dir / "metrics.json", metrics)

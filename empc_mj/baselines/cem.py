@@ -2,28 +2,34 @@
 cross-entropy method", Ann. Oper. Res. 134), on EMPC's forecast, prior and objective.
 
 The search runs in the prior's own coordinates eps (u = centre + sigma P eps, clipped): the
-first iteration draws eps ~ N(0, I), exactly EMPC's first guess; each iteration scores its
+first iteration draws eps ~ N(0, I), EMPC's first-guess distribution; each iteration scores its
 members with EMPC's performance index J (``common.objective``), keeps the ``elite_fraction``
 lowest, and refits a diagonal Gaussian N(m, diag(s^2)) to the elites' eps (sample mean and
 ddof = 1 std, floored at ``std_min``); the next iteration samples from it. The applied command is
 the last refit's mean, centre + sigma P m, and the next cycle is centred on it.
 
 The compute budget equals EMPC's: the E rollouts of a cycle are split across the iterations
-(as evenly as possible, the first iteration taking the remainder: E = 100 and 3 iterations ->
-34 + 33 + 33), so every controller forecasts E members x N periods per cycle.
+(E = 100 and 2 iterations -> 50 + 50; when E is not divisible the first iteration takes the
+remainder, e.g. 34 + 33 + 33), so every controller forecasts E members x N periods per cycle.
+Equal shares run as one ``lax.scan`` over the iterations (one compiled forecast); unequal ones
+compile a second forecast for the first iteration.
 
 Options (``controller_options``), with their sources:
 
-* ``iterations`` (default 3): refinements per cycle. MuJoCo MPC's and hydrax's CEM run one
-  refit per planning step and warm-start across steps; with one held command per cycle and a
-  prior redrawn around the applied command each cycle, a few refits within the cycle are what
-  make it CEM rather than elite-averaged sampling. de Boer et al. iterate to convergence; three
-  keeps >= 33 members per iteration at E = 100.
-* ``elite_fraction`` (default 0.1): elites per iteration max(2, round(0.1 n)), MuJoCo MPC's
-  default ``n_elite = max(num_trajectories / 10, 2)`` (planners/cross_entropy/planner.cc).
+* ``iterations`` (default 2): refits per cycle. MuJoCo MPC's and hydrax's CEM refit once per
+  planning step and warm-start across steps; de Boer et al. iterate to convergence. With one
+  held command per cycle and the prior redrawn around the applied command every cycle, the
+  refits must happen within the cycle; two keep 50 members and 5 elites per refit at E = 100
+  (a 4-D diagonal Gaussian from fewer elites is mostly noise). Measured on the climb (E = 100,
+  noise_scale 20): 2, 3 and 4 iterations settle at 15.0, 14.25 and 13.25 s, final errors
+  0.018, 0.013, 0.024 m; 3 (34 + 33 + 33) costs a second compile.
+* ``elite_fraction`` (default 0.1): elites per iteration max(2, floor(0.1 n)), MuJoCo MPC's
+  default ``n_elite = max(num_trajectories / 10, 2)`` (mjpc/planners/cross_entropy/planner.cc).
 * ``std_min`` (default 0.1): floor on the refit std, in units of the prior sigma; MuJoCo MPC's
   and hydrax's CEM floor the std likewise (``std_min`` / ``sigma_min``) so that it cannot
   collapse on a handful of elites.
+* ``noise_scale`` (default 1): the first iteration's std, in units of the prior sigma; 1 is
+  EMPC's own first guess. The objective's C_uu keeps the prior sigma whatever the scale.
 
 ``CycleInfo.posterior_std`` is the std (ddof = 1) of the last iteration's elite commands;
 ``weakest_singular`` comes from the first iteration, the one drawn from EMPC's prior.
@@ -38,13 +44,15 @@ import jax.numpy as jnp
 
 from ..errors import UserError
 from ..sampling import SpreadRule
-from .common import (Option, SamplingController, cycle_info, fraction, next_state, objective,
-                     parse_options, positive_int, positive_number, spread_from_config)
+from .common import (Option, SamplingController, cycle_info, fraction, next_state,
+                     noise_scale_option, objective, parse_options, positive_int,
+                     positive_number, spread_from_config)
 
 OPTIONS = {
-    "iterations": Option(3, positive_int, "refits per cycle; the E rollouts are split across"),
+    "iterations": Option(2, positive_int, "refits per cycle; the E rollouts are split across"),
     "elite_fraction": Option(0.1, fraction, "elites per iteration, at least 2"),
     "std_min": Option(0.1, positive_number, "floor of the refit std, units of the prior sigma"),
+    "noise_scale": noise_scale_option(),
 }
 
 
@@ -53,9 +61,10 @@ class CEMParams:
     ensemble: int = 100
     rho: tuple[float, ...] = (1e-3,) * 12
     spread: SpreadRule = SpreadRule()
-    iterations: int = 3
+    iterations: int = 2
     elite_fraction: float = 0.1
     std_min: float = 0.1
+    noise_scale: float = 1.0
 
     @property
     def sizes(self) -> tuple[int, ...]:
@@ -64,7 +73,7 @@ class CEMParams:
         return (q + r,) + (q,) * (self.iterations - 1)
 
     def elites(self, n: int) -> int:
-        return min(n, max(2, int(round(self.elite_fraction * n))))
+        return min(n, max(2, int(self.elite_fraction * n + 1e-9)))
 
 
 def params_from_config(config) -> CEMParams:
@@ -100,34 +109,33 @@ class CEM(SamplingController):
             c, s = state.center, state.sigma
             goal = jnp.asarray(goal, c.dtype)
 
-            def evaluate(eps):
+            def iteration(m, sd, kk, n):
+                eps = m + sd * jax.random.normal(kk, (n, k), c.dtype)
                 U = to_ctrl(c, s, eps)
-                Z = sh.forecast(qpos, qvel, U)[:, -1, :]
-                return U, Z, objective(U, Z, goal, sh.rho, c, s, sh.P_pinv)
+                Z = sh.forecast(qpos, qvel, U)[:, -1, :]                  # (n, 12)
+                J = objective(U, Z, goal, sh.rho, c, s, sh.P_pinv)
+                m, sd, idx = refit(eps, J, p.elites(n), p.std_min)
+                return (m, sd), (U[idx], Z)
+
+            def body(carry, kk):
+                return iteration(*carry, kk, sizes[-1])
 
             keys = jax.random.split(key, p.iterations)
-            # Iteration 0: EMPC's first guess (sample_prior's draw, unclipped coordinates kept).
-            eps0 = jax.random.normal(keys[0], (sizes[0], k), c.dtype)
-            U0, Z0, J0 = evaluate(eps0)
-            m, sd, idx = refit(eps0, J0, p.elites(sizes[0]), p.std_min)
-            U_elite = U0[idx]
-            Z_all = Z0
-            if p.iterations > 1:
-                n = sizes[1]
-
-                def one(carry, kk):
-                    m, sd = carry
-                    eps = m + sd * jax.random.normal(kk, (n, k), c.dtype)
-                    U, Z, J = evaluate(eps)
-                    m, sd, idx = refit(eps, J, p.elites(n), p.std_min)
-                    return (m, sd), (U[idx], Z)
-
-                (m, sd), (U_elites, Z_rest) = jax.lax.scan(one, (m, sd), keys[1:])
-                U_elite = U_elites[-1]
-                Z_all = jnp.concatenate([Z0, Z_rest.reshape(-1, Z0.shape[1])], axis=0)
-            ctrl = to_ctrl(c, s, m)
+            carry = (jnp.zeros(k, c.dtype), jnp.full(k, p.noise_scale, c.dtype))
+            if sizes[0] == sizes[-1]:           # equal shares: one scan, one compiled forecast
+                carry, (U_elites, Zs) = jax.lax.scan(body, carry, keys)
+                Z_prior, U_elite = Zs[0], U_elites[-1]
+                Z_all = Zs.reshape(-1, Zs.shape[-1])
+            else:                               # iteration 0 takes the remainder of E
+                carry, (U_elite, Z_prior) = iteration(*carry, keys[0], sizes[0])
+                Z_all = Z_prior
+                if p.iterations > 1:
+                    carry, (U_elites, Zs) = jax.lax.scan(body, carry, keys[1:])
+                    U_elite = U_elites[-1]
+                    Z_all = jnp.concatenate([Z_prior, Zs.reshape(-1, Zs.shape[-1])], axis=0)
+            ctrl = to_ctrl(c, s, carry[0])
             post_std = jnp.std(U_elite, axis=0, ddof=1)
-            info = cycle_info(post_std, s, Z_all, Z0, sh.rho, sh.nu)
+            info = cycle_info(post_std, s, Z_all, Z_prior, sh.rho, sh.P.shape[1])
             return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
 
         return cycle

@@ -83,6 +83,11 @@ def boolean(v):
     return None if isinstance(v, bool) else "must be true or false"
 
 
+def noise_scale_option() -> Option:
+    return Option(1.0, positive_number, "sampling spread as a multiple of the prior sigma "
+                  "(1: EMPC's first guess); the objective's C_uu keeps the prior sigma")
+
+
 def parse_options(controller: str, given: dict, table: dict[str, Option]) -> dict:
     """``given`` (the config's controller_options) merged over the defaults of ``table``;
     unknown keys and bad values raise a one-line ``UserError``."""
@@ -95,7 +100,8 @@ def parse_options(controller: str, given: dict, table: dict[str, Option]) -> dic
     out = {}
     for name, opt in table.items():
         value = given.get(name, opt.default)
-        if isinstance(value, int) and not isinstance(value, bool) and isinstance(opt.default, float):
+        if (isinstance(value, int) and not isinstance(value, bool)
+                and isinstance(opt.default, float)):
             value = float(value)
         why = opt.check(value)
         if why:
@@ -120,16 +126,18 @@ def objective(U, Z_hat, goal, rho, center, sigma, P_pinv, angle_mask=ANGLE_MASK)
     return jnp.where(jnp.isfinite(J), J, jnp.inf)
 
 
-def weakest_singular(Z_hat, rho, nu, angle_mask=ANGLE_MASK):
-    """The nu-th whitened singular value of the forecast ensemble, exactly as EMPC logs it."""
+def weakest_singular(Z_hat, rho, k, angle_mask=ANGLE_MASK):
+    """The k-th whitened singular value of the forecast ensemble (k = the perturbed directions,
+    the columns of P), exactly as EMPC logs it."""
     sv = jnp.linalg.svd(whitened_anomalies(Z_hat, rho, jnp.asarray(angle_mask)), compute_uv=False)
-    return sv[min(nu, sv.shape[0]) - 1]
+    return sv[min(k, sv.shape[0]) - 1]
 
 
-def sample_ensemble(key, center, sigma, P, E, lo, hi, nominal: bool):
-    """The first guess (``sampling.sample_prior``); with ``nominal`` member 0 is the centre
-    itself (predictive sampling's unperturbed candidate)."""
-    U = sample_prior(key, center, sigma, P, E, lo, hi)
+def sample_ensemble(key, center, sigma, P, E, lo, hi, nominal: bool, noise_scale: float = 1.0):
+    """The first guess (``sampling.sample_prior`` at ``noise_scale`` times the prior sigma; 1 is
+    EMPC's own draw); with ``nominal`` member 0 is the centre itself (predictive sampling's
+    unperturbed candidate)."""
+    U = sample_prior(key, center, noise_scale * sigma, P, E, lo, hi)
     if nominal:
         U = U.at[0].set(jnp.clip(center, lo, hi))
     return U
@@ -145,7 +153,6 @@ class Shared:
     P: jax.Array          # (nu, k)
     P_pinv: jax.Array     # (k, nu)
     rho: jax.Array        # (12,)
-    nu: int
 
 
 class SamplingController:
@@ -180,7 +187,7 @@ class SamplingController:
         return Shared(forecast=make_forecast(v, self.spec),
                       lo=jnp.asarray(v.ctrl_lo, dtype), hi=jnp.asarray(v.ctrl_hi, dtype),
                       P=jnp.asarray(P, dtype), P_pinv=jnp.asarray(np.linalg.pinv(P), dtype),
-                      rho=jnp.asarray(self.params.rho, dtype), nu=v.nu)
+                      rho=jnp.asarray(self.params.rho, dtype))
 
     def build_cycle(self, sh: Shared):   # pragma: no cover - abstract
         raise NotImplementedError
@@ -201,12 +208,12 @@ def next_state(spread: SpreadRule, state: BaselineState, ctrl, post_std, P) -> B
     return BaselineState(center=ctrl, sigma=spread.next_sigma(state.sigma, post_std, P))
 
 
-def cycle_info(post_std, sigma, Z_hat, Z_prior, rho, nu) -> CycleInfo:
+def cycle_info(post_std, sigma, Z_hat, Z_prior, rho, k) -> CycleInfo:
     """``CycleInfo`` for a baseline: forecast positions/mean over the rollouts ``Z_hat`` (E, 12),
     the gain-health singular value from the prior-drawn ensemble ``Z_prior``."""
     return CycleInfo(posterior_std=post_std, prior_sigma=sigma, forecast_pos=Z_hat[:, POS],
                      forecast_mean=Z_hat.mean(axis=0),
-                     weakest_singular=weakest_singular(Z_prior, rho, nu))
+                     weakest_singular=weakest_singular(Z_prior, rho, k))
 
 
 def spread_from_config(config) -> SpreadRule:

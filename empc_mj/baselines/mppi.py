@@ -11,17 +11,21 @@ identity: the next cycle is centred on the applied command, as in EMPC. Rollouts
 
 Options (``controller_options``):
 
-* ``relative_temperature`` (default 0.1): lambda = 0.1 (max J - min J) over the members, i.e.
-  weights exp(-10 (J - min J) / (max J - min J)). J here is in whitened units and spans
+* ``relative_temperature`` (default 0.01): lambda = 0.01 (max J - min J) over the members, i.e.
+  weights exp(-100 (J - min J) / (max J - min J)). J here is in whitened units and spans
   O(1e2..1e6) over a manoeuvre, so no fixed lambda suits every phase; normalising by the cost
-  range is the scale-free choice of PI^2 (Theodorou, Buchli & Schaal 2010, JMLR 11, "h = 10").
-  MuJoCo MPC's MPPI planner uses a fixed lambda = 0.01 and hydrax's MPPI takes the temperature
-  as a required hyper-parameter (its examples use 1e-3..0.1); both are tuned for their own,
-  O(1) cost scales, which is why a fixed default is not carried over.
+  range is the scale-free form of PI^2 (Theodorou, Buchli & Schaal 2010, JMLR 11, which uses
+  h = 10, i.e. 0.1 here). Measured on the climb (E = 100): at 0.1 the weights spread over too
+  many members (the range is set by the worst ones) and the loop diverged at every noise_scale
+  tried (10, 20, 30, 40); 0.01 flies it at noise_scale 20 and 30, 0.003 at 30. MuJoCo MPC's
+  MPPI planner uses a fixed lambda = 0.01 (mjpc/planners/mppi/planner.cc) and hydrax's MPPI takes the temperature as a required hyper-parameter (its examples use
+  1e-3..0.1); both are for their own O(1) cost scales, so a fixed default is not carried over.
 * ``temperature`` (default null): a fixed lambda in units of J instead; setting it overrides
   ``relative_temperature``. lambda -> 0 recovers predictive sampling's argmin.
 * ``include_nominal`` (default false): make member 0 the unperturbed centre (as predictive
-  sampling does). The paper-style prior (Williams et al.) samples every member.
+  sampling does). Williams et al. (and MuJoCo MPC's MPPI) perturb every member.
+* ``noise_scale`` (default 1): sample at noise_scale x the prior sigma; 1 is EMPC's own first
+  guess (the comparison's default). The objective's C_uu keeps the prior sigma.
 
 ``CycleInfo.posterior_std`` is the weighted spread sqrt(sum_e w_e (u_e - u)^2) per actuator.
 """
@@ -34,14 +38,15 @@ import jax.numpy as jnp
 
 from ..sampling import SpreadRule
 from .common import (Option, SamplingController, boolean, cycle_info, next_state, objective,
-                     optional_positive_number, parse_options, positive_number,
+                     noise_scale_option, optional_positive_number, parse_options, positive_number,
                      sample_ensemble, spread_from_config)
 
 OPTIONS = {
-    "relative_temperature": Option(0.1, positive_number,
+    "relative_temperature": Option(0.01, positive_number,
                                    "lambda as a fraction of the members' cost range"),
     "temperature": Option(None, optional_positive_number, "fixed lambda (units of J)"),
     "include_nominal": Option(False, boolean, "member 0 is the unperturbed centre"),
+    "noise_scale": noise_scale_option(),
 }
 
 
@@ -50,9 +55,10 @@ class MPPIParams:
     ensemble: int = 100
     rho: tuple[float, ...] = (1e-3,) * 12
     spread: SpreadRule = SpreadRule()
-    relative_temperature: float = 0.1
+    relative_temperature: float = 0.01
     temperature: float | None = None
     include_nominal: bool = False
+    noise_scale: float = 1.0
 
 
 def params_from_config(config) -> MPPIParams:
@@ -61,7 +67,7 @@ def params_from_config(config) -> MPPIParams:
                       spread=spread_from_config(config), **o)
 
 
-def mppi_weights(J, temperature=None, relative_temperature=0.1):
+def mppi_weights(J, temperature=None, relative_temperature=0.01):
     """Normalised MPPI weights (E,) from costs J (E,); non-finite costs get weight 0.
 
     lambda = ``temperature`` if given, else ``relative_temperature`` * (max J - min J) over the
@@ -94,13 +100,13 @@ class MPPI(SamplingController):
 
         def cycle(state, qpos, qvel, goal, key):
             U = sample_ensemble(key, state.center, state.sigma, sh.P, p.ensemble, sh.lo, sh.hi,
-                                p.include_nominal)
+                                p.include_nominal, p.noise_scale)
             Z_hat = sh.forecast(qpos, qvel, U)[:, -1, :]                   # (E, 12)
             goal = jnp.asarray(goal, U.dtype)
             J = objective(U, Z_hat, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
             w = mppi_weights(J, p.temperature, p.relative_temperature)
             ctrl, post_std = weighted_command(U, w)
-            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, sh.nu)
+            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, sh.P.shape[1])
             return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
 
         return cycle

@@ -5,12 +5,16 @@ prior and objective.
 Each cycle: the nominal (the previously applied command; the trim on the first cycle) plus E - 1
 Gaussian perturbations of it drawn exactly as EMPC's first guess (``sampling.sample_prior``:
 sigma times the vehicle's perturbation basis), all forecast; the member with the lowest EMPC
-performance index J (``common.objective``) is applied and becomes the next nominal. Keeping the
-nominal among the candidates means the cost of the applied command never rises from one cycle's
-search to the next for the same state. Rollouts per cycle: E (nominal included).
+performance index J (``common.objective``) is applied and becomes the next nominal. With the
+nominal among the candidates, the applied command is never worse, by J, than keeping the
+previous one. Rollouts per cycle: E (nominal included).
 
-Options: none. The noise is the prior spread (``sigma0`` and the ``spread`` rule), as in
-MuJoCo MPC, where the planner's noise scale ("sampling_exploration") is a single number.
+Options (``controller_options``):
+
+* ``noise_scale`` (default 1): the perturbations' spread as a multiple of the prior sigma
+  (``sigma0`` and the ``spread`` rule); 1 is EMPC's own first guess, the comparison's default.
+  MuJoCo MPC's planner has a single noise scale too ("sampling_exploration", default 0.1 in
+  its own units). The objective's C_uu keeps the prior sigma whatever the scale.
 
 ``CycleInfo.posterior_std`` is the spread of the ensemble the winner was selected from (the
 selected "distribution" is a single point).
@@ -23,10 +27,10 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 
 from ..sampling import SpreadRule
-from .common import (SamplingController, cycle_info, next_state, objective, parse_options,
-                     sample_ensemble, spread_from_config)
+from .common import (SamplingController, cycle_info, next_state, noise_scale_option, objective,
+                     parse_options, sample_ensemble, spread_from_config)
 
-OPTIONS: dict = {}
+OPTIONS = {"noise_scale": noise_scale_option()}
 
 
 @dataclass(frozen=True)
@@ -34,12 +38,13 @@ class PSParams:
     ensemble: int = 100
     rho: tuple[float, ...] = (1e-3,) * 12
     spread: SpreadRule = SpreadRule()
+    noise_scale: float = 1.0
 
 
 def params_from_config(config) -> PSParams:
-    parse_options("ps", config.controller_options, OPTIONS)
+    o = parse_options("ps", config.controller_options, OPTIONS)
     return PSParams(ensemble=config.ensemble, rho=tuple(config.rho),
-                    spread=spread_from_config(config))
+                    spread=spread_from_config(config), **o)
 
 
 def best_member(U, J):
@@ -55,13 +60,13 @@ class PredictiveSampling(SamplingController):
 
         def cycle(state, qpos, qvel, goal, key):
             U = sample_ensemble(key, state.center, state.sigma, sh.P, p.ensemble, sh.lo, sh.hi,
-                                nominal=True)
+                                nominal=True, noise_scale=p.noise_scale)
             Z_hat = sh.forecast(qpos, qvel, U)[:, -1, :]                   # (E, 12)
             goal = jnp.asarray(goal, U.dtype)
             J = objective(U, Z_hat, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
             ctrl = best_member(U, J)
             post_std = jnp.std(U, axis=0, ddof=1)
-            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, sh.nu)
+            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, sh.P.shape[1])
             return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
 
         return cycle

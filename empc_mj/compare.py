@@ -1,0 +1,443 @@
+"""``empc-mj compare``: EMPC against the sampling baselines on the same engine, over seeds.
+
+The grid scenario x controller x seed is flown in-process with ``simulate.simulate`` (no recording,
+no figures). Every controller gets the same forecast, ensemble size E, horizon N, first-guess
+sampling and objective (``baselines/common.py``), so its compute budget per cycle is the same:
+E rollouts of N control periods (``controllers.compute_budget``). Outputs, in a new folder
+(default ``runs/compare-<timestamp>/``):
+
+| file | contents |
+|---|---|
+| ``runs/<scenario>-<controller>-seed<k>/`` | ``config.json``, ``trajectory.npz``, ``metrics.json`` of each run |
+| ``results.json`` | the grid, each run's metrics, and per scenario x controller mean / std / n |
+| ``table.md`` | one table per scenario: mean ± std over seeds, and the compute budget |
+| ``tracks-<scenario>.png``, ``error-<scenario>.png`` | tracks overlaid; position error and MAE vs time (log) |
+
+Quantities per run (``run_quantities``, all recomputable from ``trajectory.npz``):
+settle time (``metrics.settle_time``, < 0.05 m for good), max overshoot and final position error
+(``metrics.compute_metrics``), control effort sum_k ||u_k - trim||^2 dT (``metrics.control_effort``), and
+for waypoint scenarios waypoints reached and cross-track RMS. The cycle time is the median wall
+time between successive cycles after the first (which carries the compile), plant step included.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from .errors import UserError
+
+# Quantities in the tables: key, column header, format, scenarios it applies to ("single":
+# one goal, "multi": a waypoint list, "all").
+QUANTITIES = (
+    ("settle_time_s", "settle time [s]", "{:.2f}", "single"),
+    ("waypoints_reached", "waypoints reached", "{:.1f}", "multi"),
+    ("cross_track_rms_m", "cross-track RMS [m]", "{:.3g}", "multi"),
+    ("max_overshoot_m", "max overshoot [m]", "{:.3g}", "all"),
+    ("final_pos_err_m", "final error [m]", "{:.3g}", "all"),
+    ("control_effort", "effort Σ‖u−trim‖²δT [N²s]", "{:.3g}", "all"),
+    ("cycle_time_ms", "cycle time [ms]", "{:.3g}", "all"),
+)
+NEAR_M = 1.0     # a run "held" if it ends within this distance of the goal in force
+COLORS = {"empc": "tab:blue", "mppi": "tab:orange", "ps": "tab:green", "cem": "tab:red"}
+DPI = 100
+
+
+@dataclass
+class CompareSpec:
+    scenarios: list[str]
+    controllers: list[str]
+    seeds: int = 5
+    model: str | None = None
+    duration: float | None = None
+    ensemble: int | None = None
+    options: dict[str, dict] = field(default_factory=dict)   # controller -> controller_options
+
+    def to_dict(self) -> dict:
+        return {"scenarios": self.scenarios, "controllers": self.controllers,
+                "seeds": self.seeds, "model": self.model, "duration": self.duration,
+                "ensemble": self.ensemble, "options": self.options}
+
+
+# --- the numbers ---------------------------------------------------------------------------
+
+def run_quantities(traj, config, trim, *, wall_time_s: float = 0.0,
+                   waypoints_reached: int = 0) -> dict:
+    """The table's per-run numbers from a trajectory (a ``Trajectory`` or ``trajectory.npz``):
+    ``metrics.compute_metrics`` plus the control effort."""
+    from .metrics import compute_metrics
+    if isinstance(traj, dict):
+        traj = SimpleNamespace(**traj)
+    return compute_metrics(traj, config, wall_time_s=wall_time_s,
+                           waypoints_reached=waypoints_reached, trim=trim)
+
+
+def waypoints_reached_from(traj) -> int:
+    """Waypoints reached, recomputed from the rows: the final waypoint index (it only grows)."""
+    wp = np.asarray(traj.waypoint_index)
+    return int(wp[-1]) if wp.size else 0
+
+
+def _finite(x):
+    return x is not None and isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def summarise(values: list) -> dict:
+    """mean, std (ddof = 1; 0 for one value) and n over the finite values; None-s counted."""
+    v = np.asarray([x for x in values if _finite(x)], float)
+    return {"mean": float(v.mean()) if v.size else None,
+            "std": float(v.std(ddof=1)) if v.size > 1 else (0.0 if v.size else None),
+            "n": int(v.size), "of": len(values)}
+
+
+def quantity_keys(multi: bool) -> list[tuple]:
+    return [q for q in QUANTITIES if q[3] == "all" or q[3] == ("multi" if multi else "single")]
+
+
+def format_cell(s: dict, fmt: str, key: str = "") -> str:
+    """'mean ± std' (std only for n > 1), '(n/N)' when some runs have no value; with none:
+    'never' for the settle time (no run settled), else 'n/a'."""
+    if s["n"] == 0:
+        return "never" if s["of"] and key == "settle_time_s" else "n/a"
+    cell = fmt.format(s["mean"])
+    if s["n"] > 1:
+        cell += " ± " + fmt.format(s["std"])
+    if s["n"] < s["of"]:
+        cell += f" ({s['n']}/{s['of']})"
+    return cell
+
+
+def table_markdown(results: dict) -> str:
+    """One markdown table per scenario: mean ± std over seeds (ddof 1), with the budget."""
+    spec = results["spec"]
+    lines = ["# EMPC vs sampling baselines", "",
+             f"Seeds 0..{spec['seeds'] - 1} per cell; each cell is mean ± std (ddof 1) over the "
+             "seeds with a value; (n/N) where only n of N runs have one (settle time: runs that "
+             "settle; 'never' if none did). 'runs ok': no non-finite state or command; 'held': "
+             f"runs ending within {NEAR_M:g} m of the goal in force (a run that tipped over and "
+             "flew away is 'ok' but not 'held'). Every controller runs the same MJX forecast, "
+             "first-guess sampling and objective; the budget column is forecast rollouts per "
+             "control cycle × horizon steps (control periods per rollout). Cycle time: median "
+             "wall time between cycles after the first (compile), plant step included.", ""]
+    for scen, block in results["summary"].items():
+        info = results["scenarios"][scen]
+        lines += [f"## {scen}", "",
+                  f"E = {info['ensemble']}, horizon {info['horizon_steps']} × "
+                  f"{info['control_period']} s, {info['duration']} s flown, forecast step "
+                  f"≤ {info['forecast_max_dt']} s ({info['forecast_integrator'] or 'mjx'}); "
+                  f"compute budget {info['budget']} (rollouts per cycle × horizon steps) for "
+                  "every controller.", ""]
+        qs = quantity_keys(info["multi"])
+        lines.append(f"| controller | options | runs ok | held (< {NEAR_M:g} m at end) | budget | "
+                     + " | ".join(q[1] for q in qs) + " |")
+        lines.append("|---" * (5 + len(qs)) + "|")
+        for ctrl, row in block.items():
+            opts = json.dumps(row["options"], sort_keys=True) if row["options"] else "defaults"
+            cells = [format_cell(row[q[0]], q[2], q[0]) for q in qs]
+            lines.append(f"| {ctrl} | `{opts}` | {row['ok']}/{row['runs']} | "
+                         f"{row['held']}/{row['runs']} | {row['budget']} | "
+                         + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+# --- the grid ----------------------------------------------------------------------------------
+
+def plan(spec: CompareSpec) -> list:
+    """Validated ``RunConfig``s of the grid, in order scenario, controller, seed; bad input
+    (unknown scenario or controller, bad options, seeds < 1) raises ``UserError`` before any run."""
+    from .config import RunConfig
+    from .controllers import CONTROLLERS, check_options
+    from .scenarios import default_config
+    if not spec.scenarios:
+        raise UserError("compare: give at least one scenario")
+    if not spec.controllers:
+        raise UserError("compare: give at least one controller")
+    bad = [c for c in spec.controllers if c not in CONTROLLERS]
+    if bad:
+        raise UserError(f"compare: unknown controller {bad[0]!r}; choose from: "
+                        f"{', '.join(CONTROLLERS)}")
+    extra = sorted(set(spec.options) - set(spec.controllers))
+    if extra:
+        raise UserError(f"compare: options given for {', '.join(extra)}, which is not in "
+                        "--controllers")
+    for name, seq in (("scenarios", spec.scenarios), ("controllers", spec.controllers)):
+        if len(set(seq)) != len(seq):
+            raise UserError(f"compare: --{name} lists a name twice")
+    if isinstance(spec.seeds, bool) or not isinstance(spec.seeds, int) or spec.seeds < 1:
+        raise UserError(f"compare: --seeds must be an integer >= 1, got {spec.seeds!r}")
+    configs = []
+    for scen in spec.scenarios:
+        base = default_config(scen).to_dict()
+        if spec.model:
+            base["model"] = str(Path(spec.model).resolve())
+        for key in ("duration", "ensemble"):
+            if getattr(spec, key) is not None:
+                base[key] = getattr(spec, key)
+        base.update(record=False, figures=False)
+        for ctrl in spec.controllers:
+            for seed in range(spec.seeds):
+                cfg = RunConfig.from_dict({**base, "controller": ctrl, "seed": seed,
+                                           "controller_options": dict(spec.options.get(ctrl, {}))})
+                check_options(cfg)
+                configs.append(cfg)
+    return configs
+
+
+def new_compare_dir(out: str | None) -> Path:
+    from .runio import new_run_dir
+    return new_run_dir(SimpleNamespace(scenario="compare"), out)
+
+
+def run_name(config) -> str:
+    return f"{config.scenario}-{config.controller}-seed{config.seed}"
+
+
+def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True,
+                announce=print) -> tuple[dict, Path]:
+    """Fly the grid and write the outputs; returns (results, folder)."""
+    from tqdm import tqdm
+
+    from .controllers import compute_budget
+    from .model import analyse
+    from .runio import write_config, write_json
+    from .simulate import simulate
+
+    configs = plan(spec)
+    vehicles = {}
+    for cfg in configs:                 # load every model before the first run: errors early
+        if cfg.model not in vehicles:
+            vehicles[cfg.model] = analyse(cfg.model)
+    root = new_compare_dir(out)
+    (root / "runs").mkdir()
+    announce(f"compare: {len(configs)} runs ({len(spec.scenarios)} scenarios × "
+             f"{len(spec.controllers)} controllers × {spec.seeds} seeds) into {root}")
+    runs, interrupted = [], False
+    bar = tqdm(total=len(configs), unit="run", disable=not progress, desc="compare")
+    try:
+        for cfg in configs:
+            vehicle = vehicles[cfg.model]
+            name = run_name(cfg)
+            bar.set_description(name)
+            stamps = []
+
+            def on_cycle(k, t, state, ctrl, goal, info, schedule, stamps=stamps):
+                stamps.append(time.perf_counter())
+                if k % 16 == 0:
+                    bar.set_postfix(t=f"{t:.1f}s",
+                                    err=f"{np.linalg.norm(state[:3] - goal[:3]):.3g}m",
+                                    refresh=False)
+                    bar.update(0)                  # redraws at most every mininterval
+
+            run_dir = root / "runs" / name
+            run_dir.mkdir()
+            write_config(run_dir, cfg, vehicle)
+            result = simulate(cfg, on_cycle=on_cycle, vehicle=vehicle)
+            result.trajectory.save(run_dir / "trajectory.npz")
+            m = run_quantities(result.trajectory, cfg, vehicle.trim,
+                               wall_time_s=result.wall_time_s,
+                               waypoints_reached=result.waypoints_reached)
+            m["status"] = result.status
+            m["compile_time_s"] = getattr(result, "compile_time_s", None)
+            m["cycle_time_ms"] = (float(np.median(np.diff(stamps))) * 1e3
+                                  if len(stamps) > 2 else None)
+            rollouts, periods = compute_budget(cfg)
+            m["rollouts_per_cycle"], m["horizon_steps"] = rollouts, periods
+            write_json(run_dir / "metrics.json", _jsonable(m))
+            runs.append({"scenario": cfg.scenario, "controller": cfg.controller,
+                         "seed": cfg.seed, "options": cfg.controller_options,
+                         "dir": str(Path("runs") / name), "metrics": _jsonable(m)})
+            bar.update(1)
+            if result.status == "interrupted":
+                interrupted = True
+                break
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    results = assemble(spec, configs, runs)
+    write_outputs(root, results, runs, vehicles)
+    if interrupted:
+        announce(f"compare: interrupted; {len(runs)} runs written to {root}")
+        raise KeyboardInterrupt
+    return results, root
+
+
+def assemble(spec: CompareSpec, configs: list, runs: list) -> dict:
+    """results.json: the spec, per-scenario settings, every run, and the per-cell summary."""
+    from .controllers import compute_budget
+    scenarios, summary = {}, {}
+    for cfg in configs:
+        if cfg.scenario not in scenarios:
+            rollouts, periods = compute_budget(cfg)
+            scenarios[cfg.scenario] = {
+                "ensemble": cfg.ensemble, "horizon_steps": cfg.horizon_steps,
+                "control_period": cfg.control_period, "duration": cfg.duration,
+                "multi": len(cfg.waypoints) > 1, "rollouts_per_cycle": rollouts,
+                "forecast_max_dt": cfg.forecast_max_dt,
+                "forecast_integrator": getattr(cfg, "forecast_integrator", None),
+                "budget": f"{rollouts} × {periods}"}
+    for scen, info in scenarios.items():
+        summary[scen] = {}
+        for ctrl in spec.controllers:
+            cell = [r for r in runs if r["scenario"] == scen and r["controller"] == ctrl]
+            if not cell:
+                continue
+            row = {"runs": len(cell), "ok": sum(r["metrics"]["status"] == "ok" for r in cell),
+                   "held": sum(_finite(r["metrics"].get("final_pos_err_m"))
+                               and r["metrics"]["final_pos_err_m"] < NEAR_M for r in cell),
+                   "options": cell[0]["options"], "budget": info["budget"]}
+            for key, *_ in QUANTITIES:
+                row[key] = summarise([r["metrics"].get(key) for r in cell])
+            summary[scen][ctrl] = row
+    return {"spec": spec.to_dict(), "scenarios": scenarios, "runs": runs, "summary": summary}
+
+
+def write_outputs(root: Path, results: dict, runs: list, vehicles: dict) -> list[Path]:
+    from .runio import write_json
+    write_json(root / "results.json", _jsonable(results))
+    (root / "table.md").write_text(table_markdown(results))
+    paths = [root / "results.json", root / "table.md"]
+    for scen in results["scenarios"]:
+        paths += plot_scenario(root, scen, [r for r in runs if r["scenario"] == scen],
+                               results["spec"]["controllers"])
+    return paths
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+# --- plots -----------------------------------------------------------------------------------
+
+def _figure(size):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=size, dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _load(root: Path, run: dict) -> dict:
+    with np.load(root / run["dir"] / "trajectory.npz") as f:
+        return {k: f[k] for k in f.files}
+
+
+def plot_scenario(root: Path, scen: str, runs: list, controllers: list) -> list[Path]:
+    """tracks-<scen>.png (XY and XZ projections, every run) and error-<scen>.png (position
+    error and 12-variable MAE vs time, log y: every seed thin, the median over seeds thick)."""
+    from .config import RunConfig
+    trajs = [(r, _load(root, r)) for r in runs]
+    trajs = [(r, tr) for r, tr in trajs if len(tr["t"])]
+    if not trajs:
+        return []
+    cfg = RunConfig.load(root / trajs[0][0]["dir"] / "config.json")
+    W = np.asarray(cfg.waypoints, float)[:, :3]
+    start = np.asarray(cfg.initial_state, float)[:3]
+    pts = np.vstack([W, start[None]])
+    lo, hi = pts.min(axis=0) - 0.5, pts.max(axis=0) + 0.5
+
+    fig = _figure((11, 5))
+    axes = fig.subplots(1, 2)
+    for ax, (a, b) in zip(axes, ((0, 1), (0, 2))):
+        legs = np.vstack([W, W[:1]]) if len(W) >= 3 else np.vstack([start, W])
+        ax.plot(legs[:, a], legs[:, b], color="gray", ls="--", lw=1.0, label="planned")
+        ax.plot(W[:, a], W[:, b], ls="none", marker="o", color="black", markersize=6,
+                label="goal" if len(W) == 1 else "waypoints")
+        ax.plot(start[a], start[b], ls="none", marker="o", color="tab:green", markersize=7,
+                label="start")
+        seen = set()
+        for r, tr in trajs:
+            c = r["controller"]
+            p = tr["state"][:, :3]
+            ax.plot(p[:, a], p[:, b], color=COLORS.get(c, None), lw=0.9, alpha=0.75,
+                    label=c if c not in seen else None)
+            seen.add(c)
+        ax.set_xlim(lo[a], hi[a])
+        ax.set_ylim(lo[b], hi[b])
+        ax.set_aspect("equal", adjustable="box")
+        names = "xyz"
+        ax.set_xlabel(f"{names[a]} [m]")
+        ax.set_ylabel(f"{names[b]} [m]")
+        ax.set_title(f"{names[a]}{names[b]}".upper() + " projection", fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="best")
+    fig.suptitle(f"{scen}: flown tracks, every seed (runs leaving the frame are clipped)")
+    paths = [root / f"tracks-{scen}.png"]
+    fig.savefig(paths[0], dpi=DPI)
+
+    from .state import wrap_error
+    fig = _figure((11, 8))
+    axes = fig.subplots(2, 1, sharex=True)
+    series = (("|position - goal| [m]", lambda tr: np.linalg.norm(
+                   tr["state"][:, :3] - tr["goal"][:, :3], axis=1)),
+              ("12-variable MAE (angles wrapped)", lambda tr: np.mean(
+                   np.abs(wrap_error(tr["state"] - tr["goal"])), axis=1)))
+    for ax, (label, fn) in zip(axes, series):
+        for c in controllers:
+            cell = [tr for r, tr in trajs if r["controller"] == c]
+            errs = [fn(tr) for tr in cell]
+            for tr, e in zip(cell, errs):
+                ax.plot(tr["t"], np.maximum(e, 1e-6), color=COLORS.get(c), lw=0.6, alpha=0.35)
+            if errs:
+                K = min(len(e) for e in errs)
+                med = np.median(np.stack([e[:K] for e in errs]), axis=0)
+                ax.plot(cell[0]["t"][:K], np.maximum(med, 1e-6), color=COLORS.get(c), lw=2.0,
+                        label=f"{c} (median of {len(errs)})")
+        ax.set_yscale("log")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.grid(which="minor", axis="y", alpha=0.08)
+    axes[0].axhline(0.05, color="gray", ls=":", lw=1.0, label="settle radius 0.05 m")
+    if cfg.switch_mae is not None and len(W) > 1:
+        axes[1].axhline(cfg.switch_mae, color="gray", ls=":", lw=1.0,
+                        label=f"waypoint switch, MAE < {cfg.switch_mae:g}")
+        axes[1].legend(fontsize=8, loc="best")
+    axes[1].set_xlabel("time [s]")
+    axes[0].legend(fontsize=8, loc="best")
+    fig.suptitle(f"{scen}: error to the goal in force (thin: seeds; below 1e-6 drawn at 1e-6)")
+    paths.append(root / f"error-{scen}.png")
+    fig.savefig(paths[1], dpi=DPI)
+    return paths
+
+
+# --- command line ----------------------------------------------------------------------------
+
+def parse_list(text: str, what: str) -> list[str]:
+    items = [s.strip() for s in (text or "").split(",") if s.strip()]
+    if not items:
+        raise UserError(f"compare: --{what} needs a comma-separated list")
+    return items
+
+
+def parse_option_items(items: list[str], controllers: list[str]) -> dict[str, dict]:
+    """``CONTROLLER.KEY=VALUE`` (VALUE in JSON) -> {controller: {key: value}}; ``*.KEY=VALUE``
+    applies to every listed controller except empc."""
+    out: dict[str, dict] = {}
+    for item in items:
+        lhs, sep, value = item.partition("=")
+        name, dot, key = lhs.partition(".")
+        if not sep or not dot or not name or not key:
+            raise UserError(f"compare: --option expects CONTROLLER.KEY=VALUE, got {item!r}")
+        try:
+            v = json.loads(value)
+        except json.JSONDecodeError:
+            v = value
+        targets = [c for c in controllers if c != "empc"] if name == "*" else [name]
+        for t in targets:
+            out.setdefault(t, {})[key] = v
+    return out

@@ -1,0 +1,197 @@
+"""The sampling baselines (empc_mj.baselines): closed loop on a shortened climb, the MPPI -> argmin
+identity, option validation, CycleInfo contents and the shared compile cache.
+
+Closed-loop check, per baseline: the climb of Experiment 1 cut to 15 s at E = 64, with the
+sampling spread widened to ``noise_scale`` x the prior sigma (at the default 1, EMPC's own
+first-guess spread, the sampling baselines cannot make the manoeuvre: see docs/compare.md). The
+mean position error over the successive 2.5 s windows [0, 2.5), [2.5, 5), ..., [12.5, 15) must
+decrease strictly over the approach (the first four windows, 1.5 m -> 0.1-0.3 m) and never rise
+by more than 0.05 m (the settle radius) after it: near the goal the sampling baselines jitter at
+the centimetre level (seeds 0-3: one rise of 0.008 m for MPPI and one of 0.045 m for PS). The
+error at 15 s must be below 0.3 m (seeds 0-3 end at 0.02-0.15 m).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from empc_mj.baselines import common
+from empc_mj.baselines.mppi import mppi_weights, weighted_command
+from empc_mj.baselines.ps import best_member
+from empc_mj.controllers import CONTROLLERS, build_controller, check_options
+from empc_mj.errors import UserError
+from empc_mj.model import PACKAGE_MODELS, analyse
+from empc_mj.scenarios import default_config
+from empc_mj.simulate import simulate
+
+E_TEST = 64
+DURATION = 15.0
+WINDOW = 2.5
+FINAL_TOL_M = 0.3
+RISE_TOL_M = 0.05
+TUNED = {   # widened sampling (and MPPI's temperature) for the closed-loop check
+    "mppi": {"noise_scale": 30.0},
+    "ps": {"noise_scale": 30.0},
+    "cem": {"noise_scale": 20.0},
+}
+
+
+def climb(controller, options=None, **kw):
+    kw = {"duration": DURATION, "ensemble": E_TEST, "record": False, "figures": False, **kw}
+    return default_config("climb").replace(controller=controller,
+                                           controller_options=dict(options or {}), **kw)
+
+
+@pytest.fixture(scope="module", params=sorted(TUNED))
+def climb_run(request):
+    name = request.param
+    return name, simulate(climb(name, TUNED[name]))
+
+
+def test_baseline_climbs_toward_the_goal(climb_run):
+    name, r = climb_run
+    tr = r.trajectory
+    assert r.status == "ok", r.message
+    err = np.linalg.norm(tr.state[:, :3] - tr.goal[:, :3], axis=1)
+    n = int(round(WINDOW / r.config.control_period))
+    windows = err[: len(err) // n * n].reshape(-1, n).mean(axis=1)
+    assert len(windows) == int(DURATION / WINDOW)
+    assert np.all(np.diff(windows[:4]) < 0), (name, windows)
+    assert np.all(np.diff(windows) <= RISE_TOL_M), (name, windows)
+    assert err[-1] < FINAL_TOL_M, (name, err[-1])
+    assert np.all(np.isfinite(tr.ctrl)) and np.all(tr.ctrl >= 0) and np.all(tr.ctrl <= 12)
+
+
+def test_cycle_info_is_filled(climb_run):
+    name, r = climb_run
+    tr = r.trajectory
+    assert np.all(np.isfinite(tr.weakest_singular)) and np.all(tr.weakest_singular > 0)
+    assert np.all(np.isfinite(tr.ctrl_std)) and np.all(tr.ctrl_std >= 0)
+    np.testing.assert_allclose(tr.prior_sigma, 0.01, rtol=1e-6)   # the constant spread rule
+
+
+def test_mppi_weights_tend_to_argmin():
+    """lambda -> 0: the MPPI weights are one-hot on argmin J, the weighted command is the best
+    member, exactly predictive sampling's choice; lambda -> inf: the plain mean."""
+    rng = np.random.default_rng(0)
+    U = jnp.asarray(4.9 + 0.1 * rng.standard_normal((50, 4)), jnp.float32)
+    J = jnp.asarray(rng.uniform(1e2, 1e6, 50), jnp.float32)
+    for kw in ({"temperature": 1e-30}, {"relative_temperature": 1e-30}):
+        w = mppi_weights(J, **kw)
+        assert int(jnp.argmax(w)) == int(jnp.argmin(J)) and float(w.max()) == 1.0
+        u, std = weighted_command(U, w)
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(best_member(U, J)))
+        np.testing.assert_array_equal(np.asarray(std), 0.0)
+    w = mppi_weights(J, temperature=1e30)
+    np.testing.assert_allclose(np.asarray(weighted_command(U, w)[0]), np.asarray(U.mean(0)),
+                               rtol=1e-6)
+    # non-finite costs never get weight; relative temperature is scale-free
+    Jn = J.at[3].set(jnp.inf).at[7].set(jnp.nan)
+    w = mppi_weights(Jn, relative_temperature=0.1)
+    assert float(w[3]) == 0.0 and float(w[7]) == 0.0 and abs(float(w.sum()) - 1) < 1e-6
+    np.testing.assert_allclose(np.asarray(mppi_weights(1e3 * J)), np.asarray(mppi_weights(J)),
+                               rtol=1e-5, atol=1e-7)
+
+
+def test_mppi_at_zero_temperature_is_predictive_sampling(vehicle):
+    """Whole cycle: MPPI with the nominal among its members and lambda = 1e-30 applies the same
+    command as predictive sampling from the same key (same draw, same forecast, same J)."""
+    goal = np.asarray(default_config("climb").waypoints[0])
+    opts = {"temperature": 1e-30, "include_nominal": True, "noise_scale": 30.0}
+    mppi = build_controller(climb("mppi", opts), vehicle)
+    ps = build_controller(climb("ps", TUNED["ps"]), vehicle)          # compiled already
+    qpos, qvel = np.zeros(vehicle.model.nq), np.zeros(vehicle.model.nv)
+    qpos[vehicle.qpos_adr + 3] = 1.0
+    sm, sp = mppi.init(), ps.init()
+    for k in range(3):
+        key = jax.random.fold_in(jax.random.key(7), k)
+        um, sm, im = mppi.step(sm, qpos, qvel, goal, key)
+        up, sp, ip = ps.step(sp, qpos, qvel, goal, key)
+        np.testing.assert_allclose(um, up, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(im.forecast_pos), np.asarray(ip.forecast_pos),
+                                   atol=1e-6)
+        assert float(im.weakest_singular) == pytest.approx(float(ip.weakest_singular), rel=1e-5)
+        assert np.abs(um - vehicle.trim).max() > 0     # it did move off the trim
+
+
+@pytest.mark.parametrize("model", ["quadrotor.xml", "hexarotor.xml"])
+def test_objective_prior_term_is_half_eps_squared(model):
+    """J's prior term in command space, via the pseudo-inverse of P, equals 1/2 ||eps||^2 for an
+    unclipped draw u = u_bar + sigma P eps, on the quadrotor and on the hexarotor, whose
+    C_uu = sigma^2 P P^T (6 x 6, rank 4) is singular: P^+ P = I_4."""
+    vehicle = analyse(PACKAGE_MODELS / model)
+    assert np.linalg.matrix_rank(vehicle.perturbation) == 4
+    P = jnp.asarray(vehicle.perturbation, jnp.float32)
+    P_pinv = jnp.asarray(np.linalg.pinv(vehicle.perturbation), jnp.float32)
+    eps = jax.random.normal(jax.random.key(1), (8, P.shape[1]))
+    center, sigma = jnp.asarray(vehicle.trim, jnp.float32), 0.01
+    U = center + sigma * eps @ P.T
+    goal = jnp.zeros(12)
+    Z = jnp.zeros((8, 12))
+    J = common.objective(U, Z, goal, jnp.full(12, 1e-3), center, sigma, P_pinv)
+    # float32: u carries ~2e-7 round-off, i.e. ~1e-5 / sigma in eps
+    np.testing.assert_allclose(np.asarray(J), 0.5 * np.sum(np.asarray(eps) ** 2, axis=1),
+                               rtol=1e-2, atol=1e-2)
+    # angle errors are wrapped: a yaw of 2 pi - 1e-3 is 1e-3 from 0
+    Z = Z.at[:, 5].set(2 * np.pi - 1e-3)
+    J2 = common.objective(U, Z, goal, jnp.full(12, 1e-3), center, sigma, P_pinv)
+    np.testing.assert_allclose(np.asarray(J2 - J), 0.5, rtol=2e-2)
+
+
+def test_registry_and_budget():
+    from empc_mj.baselines.cem import CEMParams
+    assert {"empc", "mppi", "ps", "cem"} <= set(CONTROLLERS)
+    for E, iters in ((100, 2), (100, 3), (64, 4), (7, 3)):
+        p = CEMParams(ensemble=E, iterations=iters)
+        assert sum(p.sizes) == E and max(p.sizes) - min(p.sizes) <= iters
+    assert CEMParams(ensemble=100).sizes == (50, 50) and CEMParams().elites(50) == 5
+    assert CEMParams().elites(16) == 2                     # never fewer than 2 elites
+
+
+@pytest.mark.parametrize("controller, options, needle", [
+    ("mppi", {"temp": 1.0}, "unknown controller_options for mppi: temp"),
+    ("mppi", {"temperature": -1.0}, "mppi.temperature must be a positive number"),
+    ("mppi", {"relative_temperature": "hot"}, "mppi.relative_temperature must be a positive"),
+    ("mppi", {"include_nominal": 1}, "mppi.include_nominal must be true or false"),
+    ("ps", {"noise_scale": 0}, "ps.noise_scale must be a positive number"),
+    ("ps", {"temperature": 1.0}, "unknown controller_options for ps: temperature"),
+    ("cem", {"iterations": 0}, "cem.iterations must be an integer >= 1"),
+    ("cem", {"iterations": 2.5}, "cem.iterations must be an integer >= 1"),
+    ("cem", {"elite_fraction": 1.5}, "cem.elite_fraction must be a number in (0, 1]"),
+    ("cem", {"iterations": 40}, "leaves fewer than 2 of the 64 members"),
+    ("empc", {"temperature": 1.0}, "empc takes no controller_options"),
+])
+def test_bad_options(controller, options, needle):
+    with pytest.raises(UserError, match=None) as exc:
+        check_options(climb(controller, options))
+    assert needle in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_bad_options_from_the_cli(capsys, tmp_path):
+    from empc_mj.cli import main
+    assert main(["run", "climb", "--controller", "mppi", "--set",
+                 'controller_options={"lambda": 1}', "--out", str(tmp_path / "x"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown controller_options for mppi: lambda" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_compiled_once_per_configuration(vehicle):
+    """Two controllers of one configuration share one compiled cycle; the seed is not part of
+    the configuration."""
+    cfg = climb("ps", TUNED["ps"])
+    a = build_controller(cfg, vehicle)
+    b = build_controller(cfg.replace(seed=5), vehicle)
+    assert a._cycle is b._cycle
+    before = common.TRACE_COUNT.get("ps", 0)
+    qpos, qvel = np.zeros(vehicle.model.nq), np.zeros(vehicle.model.nv)
+    qpos[vehicle.qpos_adr + 3] = 1.0
+    goal = np.asarray(cfg.waypoints[0])
+    s = a.init()
+    for k in range(3):
+        _, s, _ = a.step(s, qpos, qvel, goal, jax.random.key(k))
+    _, _, _ = b.step(b.init(), qpos, qvel, goal, jax.random.key(9))
+    assert common.TRACE_COUNT.get("ps", 0) - before <= 1

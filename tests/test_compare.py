@@ -1,0 +1,115 @@
+"""``empc-mj compare`` on a tiny grid: climb, EMPC vs predictive sampling, 2 seeds, 15 s, E = 64.
+
+The outputs exist, and every number of the table equals the one recomputed here from the
+per-run trajectory.npz (settle time, overshoot, final error via empc_mj.metrics on the run's
+config.json; control effort sum_k ||u_k - trim||^2 dT with plain NumPy), summarised as mean and
+std (ddof 1) over the seeds. The cycle time is a wall-clock measurement, taken from metrics.json.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from empc_mj.cli import main
+from empc_mj.compare import QUANTITIES, format_cell, summarise
+from empc_mj.config import RunConfig
+from empc_mj.metrics import compute_metrics, settle_time
+from empc_mj.model import analyse
+
+ARGS = ["--scenarios", "climb", "--controllers", "empc,ps", "--seeds", "2", "--duration", "15",
+        "--ensemble", "64", "--option", "ps.noise_scale=30", "-q"]
+
+
+@pytest.fixture(scope="module")
+def compare_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cmp") / "grid"
+    assert main(["compare", *ARGS, "--out", str(out)]) == 0
+    return out
+
+
+def test_outputs_exist(compare_dir):
+    for name in ("results.json", "table.md", "tracks-climb.png", "error-climb.png"):
+        assert (compare_dir / name).is_file(), name
+    for ctrl in ("empc", "ps"):
+        for seed in (0, 1):
+            run = compare_dir / "runs" / f"climb-{ctrl}-seed{seed}"
+            for name in ("config.json", "trajectory.npz", "metrics.json"):
+                assert (run / name).is_file(), run / name
+            cfg = json.loads((run / "config.json").read_text())
+            assert cfg["controller"] == ctrl and cfg["seed"] == seed and cfg["ensemble"] == 64
+            assert cfg["record"] is False and cfg["figures"] is False
+    res = json.loads((compare_dir / "results.json").read_text())
+    assert len(res["runs"]) == 4 and set(res["summary"]["climb"]) == {"empc", "ps"}
+    assert res["summary"]["climb"]["ps"]["options"] == {"noise_scale": 30}
+
+
+def _recompute(run_dir):
+    cfg = RunConfig.load(run_dir / "config.json")
+    with np.load(run_dir / "trajectory.npz") as f:
+        tr = {k: f[k] for k in f.files}
+    trim = analyse(cfg.model).trim
+    err = np.linalg.norm(tr["state"][:, :3] - tr["goal"][:, :3], axis=1)
+    m = compute_metrics(type("T", (), tr), cfg, wall_time_s=1.0, waypoints_reached=0)
+    du = tr["ctrl"] - trim
+    return {"settle_time_s": settle_time(tr["t"], err),
+            "max_overshoot_m": m["max_overshoot_m"],
+            "final_pos_err_m": float(err[-1]),
+            "control_effort": float(np.sum(du * du) * cfg.control_period),
+            "cycle_time_ms": json.loads((run_dir / "metrics.json").read_text())["cycle_time_ms"]}
+
+
+def test_table_matches_trajectories(compare_dir):
+    table = (compare_dir / "table.md").read_text()
+    assert "64 × 4" in table and "budget" in table
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[1:-1]]
+            for line in table.splitlines() if line.startswith(("| empc ", "| ps "))}
+    header = next(line for line in table.splitlines() if line.startswith("| controller"))
+    columns = [c.strip() for c in header.split("|")[1:-1]]
+    for ctrl in ("empc", "ps"):
+        runs = [_recompute(compare_dir / "runs" / f"climb-{ctrl}-seed{s}") for s in (0, 1)]
+        row = dict(zip(columns, rows[ctrl]))
+        assert row["runs ok"] == "2/2" and row["budget"] == "64 × 4"
+        held = sum(r["final_pos_err_m"] < 1.0 for r in runs)
+        assert row["held (< 1 m at end)"] == f"{held}/2"
+        for key, title, fmt, where in QUANTITIES:
+            if where == "multi":
+                assert title not in columns
+                continue
+            values = [r[key] for r in runs]
+            assert row[title] == format_cell(summarise(values), fmt, key), (ctrl, key, values)
+            finite = [v for v in values if v is not None]
+            if finite:                                    # the printed mean, to its precision
+                printed = float(row[title].split(" ")[0])
+                assert printed == pytest.approx(np.mean(finite), rel=5e-3, abs=5e-3)
+    res = json.loads((compare_dir / "results.json").read_text())
+    for r in res["runs"]:
+        again = _recompute(compare_dir / r["dir"])
+        for key in ("max_overshoot_m", "final_pos_err_m", "control_effort"):
+            assert r["metrics"][key] == pytest.approx(again[key], rel=1e-12), key
+        assert r["metrics"]["settle_time_s"] == again["settle_time_s"]
+
+
+def test_never_overwrites(compare_dir, capsys):
+    assert main(["compare", *ARGS, "--out", str(compare_dir)]) == 2
+    assert "refusing to overwrite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--controllers", "empc,lqr"], "unknown controller 'lqr'"),
+    (["--scenarios", "moon"], "unknown scenario 'moon'"),
+    (["--seeds", "0"], "--seeds must be an integer >= 1"),
+    (["--option", "ps.bogus=1"], "unknown controller_options for ps: bogus"),
+    (["--option", "cem.iterations=2"], "options given for cem"),
+    (["--option", "noise_scale=2"], "expects CONTROLLER.KEY=VALUE"),
+    (["--controllers", ","], "needs a comma-separated list"),
+    (["--ensemble", "1"], "ensemble must be an integer >= 2"),
+])
+def test_bad_input_one_line_exit_2(args, needle, capsys, tmp_path):
+    out = tmp_path / "never"
+    assert main(["compare", "--controllers", "empc,ps", *args, "--out", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
