@@ -33,6 +33,9 @@ from .plant import steps_per_period
 from .state import free_joint_to_state
 
 
+CPU_BATCH = 2048   # members per vmapped batch on the CPU backend (see ``forecast``)
+
+
 @dataclass(frozen=True)
 class ForecastSpec:
     """What fixes a compiled forecast: the integration grid and the horizon."""
@@ -122,6 +125,11 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
     def forecast(qpos, qvel, U):
         dtype = jnp.result_type(float)                       # float32 unless x64 is enabled
         qpos, qvel, U = (jnp.asarray(a, dtype) for a in (qpos, qvel, U))
-        return jax.vmap(member, in_axes=(None, None, 0))(qpos, qvel, U)   # (E, N, 12)
+        one = lambda u: member(qpos, qvel, u)                # noqa: E731
+        if jax.default_backend() == "cpu" and U.shape[0] > CPU_BATCH:
+            # XLA's CPU runtime was seen to stall (idle, never returning) on this forecast at
+            # E >= ~4000; batches of CPU_BATCH members run fine and no slower per member.
+            return jax.lax.map(one, U, batch_size=CPU_BATCH)  # (E, N, 12)
+        return jax.vmap(one)(U)                              # (E, N, 12)
 
     return forecast

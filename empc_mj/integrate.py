@@ -25,37 +25,39 @@ def quat_rate(q, w):
 
 
 class JointLayout:
-    """Static index maps from qvel to the time derivative of qpos, per joint type."""
+    """Static per-joint map from qvel to the time derivative of qpos.
+
+    Built from slices and concatenations in qpos order.
+    """
 
     def __init__(self, model: mujoco.MjModel):
         self.nq = model.nq
-        self.quats = []     # (qpos index of w, qvel index of w_x): free and ball joints
-        linear_q, linear_v = [], []
-        for j in range(model.njnt):
-            qa, va, typ = model.jnt_qposadr[j], model.jnt_dofadr[j], model.jnt_type[j]
+        self.blocks = []        # (kind, qpos address, qvel address), in qpos order
+        for j in np.argsort(model.jnt_qposadr):
+            qa, va, typ = int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j]), model.jnt_type[j]
             if typ == mujoco.mjtJoint.mjJNT_FREE:
-                linear_q += [qa, qa + 1, qa + 2]
-                linear_v += [va, va + 1, va + 2]
-                self.quats.append((qa + 3, va + 3))
+                self.blocks += [("linear3", qa, va), ("quat", qa + 3, va + 3)]
             elif typ == mujoco.mjtJoint.mjJNT_BALL:
-                self.quats.append((qa, va))
+                self.blocks.append(("quat", qa, va))
             else:                                   # hinge, slide: qpos' = qvel
-                linear_q.append(qa)
-                linear_v.append(va)
-        self.linear_q = np.asarray(linear_q, int)
-        self.linear_v = np.asarray(linear_v, int)
+                self.blocks.append(("scalar", qa, va))
 
     def qpos_rate(self, qpos, qvel):
-        rate = jnp.zeros(self.nq, qpos.dtype).at[self.linear_q].set(qvel[self.linear_v])
-        for qa, va in self.quats:
-            rate = rate.at[qa:qa + 4].set(quat_rate(qpos[qa:qa + 4], qvel[va:va + 3]))
-        return rate
+        parts = []
+        for kind, qa, va in self.blocks:
+            if kind == "quat":
+                parts.append(quat_rate(qpos[qa:qa + 4], qvel[va:va + 3]))
+            else:
+                parts.append(qvel[va:va + (3 if kind == "linear3" else 1)])
+        return jnp.concatenate(parts)
 
     def normalise(self, qpos):
-        for qa, _ in self.quats:
-            q = qpos[qa:qa + 4]
-            qpos = qpos.at[qa:qa + 4].set(q / jnp.linalg.norm(q))
-        return qpos
+        parts = []
+        for kind, qa, _ in self.blocks:
+            n = {"quat": 4, "linear3": 3, "scalar": 1}[kind]
+            block = qpos[qa:qa + n]
+            parts.append(block / jnp.linalg.norm(block) if kind == "quat" else block)
+        return jnp.concatenate(parts)
 
 
 def rk4_step(mjx, mx, layout: JointLayout, data, dt: float):

@@ -26,12 +26,16 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--update-method", default="svd")
     a = p.parse_args(argv)
-    rows = [dict(r, sweep="ensemble") for r in bench_forecast(
-        ensembles=a.ensembles, repeats=a.repeats, update_method=a.update_method)]
+    rows = []
+    for E in a.ensembles:
+        rows += [dict(r, sweep="ensemble") for r in bench_forecast(
+            ensembles=[E], repeats=a.repeats, update_method=a.update_method)]
+        print(json.dumps(rows[-1]), flush=True)
     for h in a.horizons:
         rows += [dict(r, sweep="horizon") for r in bench_forecast(
             ensembles=[a.horizon_ensemble], horizon=h, repeats=a.repeats,
             update_method=a.update_method)]
+        print(json.dumps(rows[-1]), flush=True)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))

@@ -239,3 +239,15 @@ def test_gram_update_path_gives_the_same_command(vehicle):
         out[method], _, _ = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(5))
     assert np.abs(out["svd"] - vehicle.trim).max() > 0.1
     np.testing.assert_allclose(out["gram"], out["svd"], atol=1e-4)
+
+
+def test_cpu_batched_forecast_equals_vmap(vehicle, case, monkeypatch):
+    """Above ``CPU_BATCH`` members the CPU forecast runs in batches (lax.map); with a batch of 3
+    for E = 8 (a remainder included) it equals the single vmapped batch to float32 round-off."""
+    import empc_mj.forecast as F
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
+    whole = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"], case["U"]))
+    monkeypatch.setattr(F, "CPU_BATCH", 3)
+    batched = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"],
+                                                               case["U"]))
+    np.testing.assert_allclose(batched, whole, rtol=1e-6, atol=1e-6)
