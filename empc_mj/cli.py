@@ -126,16 +126,16 @@ def cmd_run(args) -> int:
 
 
 def cmd_figures(args) -> int:
+    from .figures import load_trajectory
     from .runner import draw_figures
-    from .runio import load_npz
     run_dir = Path(args.run_dir)
     if not (run_dir / "trajectory.npz").is_file() or not (run_dir / "config.json").is_file():
         raise UserError(f"{run_dir}: not a run folder (needs config.json and trajectory.npz)")
     from .config import RunConfig
     from .model import analyse
     config = RunConfig.load(run_dir / "config.json")
-    paths = draw_figures(load_npz(run_dir / "trajectory.npz"), config, analyse(config.model),
-                         run_dir / "figures")
+    traj = load_trajectory(run_dir / "trajectory.npz")
+    paths = draw_figures(traj, config, analyse(config.model), run_dir / "figures")
     print("\n".join(str(p) for p in paths))
     return 0
 

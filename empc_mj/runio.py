@@ -7,7 +7,6 @@ import platform
 import time
 from pathlib import Path
 
-import numpy as np
 
 from . import __version__
 from .config import RunConfig
@@ -55,7 +54,3 @@ def write_config(path: Path, config: RunConfig, vehicle) -> None:
 def write_json(path: Path, obj) -> None:
     path.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
 
-
-def load_npz(path: Path) -> dict:
-    with np.load(path) as f:
-        return {k: f[k] for k in f.files}

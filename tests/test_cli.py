@@ -61,6 +61,15 @@ def test_same_seed_same_trajectory(short_run, tmp_path):
             assert not np.array_equal(a["ctrl"], c["ctrl"])
 
 
+def test_figures_command_redraws_a_run(short_run, tmp_path, capsys):
+    for png in (short_run / "figures").glob("*.png"):
+        png.unlink()
+    assert main(["figures", str(short_run)]) == 0
+    assert len(list((short_run / "figures").glob("*.png"))) == 4
+    assert main(["figures", str(tmp_path)]) == 2
+    assert "not a run folder" in capsys.readouterr().err
+
+
 def test_never_overwrites(short_run, capsys):
     assert main(["run", "climb", *SHORT, "--out", str(short_run)]) == 2
     assert "refusing to overwrite" in capsys.readouterr().err

@@ -218,3 +218,21 @@ def cycle_info(post_std, sigma, Z_hat, Z_prior, rho, k) -> CycleInfo:
 
 def spread_from_config(config) -> SpreadRule:
     return SpreadRule(config.spread, config.sigma0, config.spread_floor)
+
+
+def single_pass_cycle(params, sh, choose, nominal: bool):
+    """The cycle of a one-shot sampler (MPPI, predictive sampling): draw the first guess once,
+    forecast it, score every member with J, and let ``choose(U, J) -> (ctrl, post_std)`` pick
+    the command; only ``choose`` differs between the algorithms."""
+
+    def cycle(state, qpos, qvel, goal, key):
+        U = sample_ensemble(key, state.center, state.sigma, sh.P, params.ensemble, sh.lo, sh.hi,
+                            nominal, params.noise_scale)
+        Z_hat = sh.forecast(qpos, qvel, U)[:, -1, :]                       # (E, 12)
+        goal = jnp.asarray(goal, U.dtype)
+        J = objective(U, Z_hat, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
+        ctrl, post_std = choose(U, J)
+        info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, sh.P.shape[1])
+        return ctrl, next_state(params.spread, state, ctrl, post_std, sh.P), info
+
+    return cycle

@@ -37,9 +37,9 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 
 from ..sampling import SpreadRule
-from .common import (Option, SamplingController, boolean, cycle_info, next_state, objective,
-                     noise_scale_option, optional_positive_number, parse_options, positive_number,
-                     sample_ensemble, spread_from_config)
+from .common import (Option, SamplingController, boolean, noise_scale_option,
+                     optional_positive_number, parse_options, positive_number, single_pass_cycle,
+                     spread_from_config)
 
 OPTIONS = {
     "relative_temperature": Option(0.01, positive_number,
@@ -98,15 +98,7 @@ class MPPI(SamplingController):
     def build_cycle(self, sh):
         p = self.params
 
-        def cycle(state, qpos, qvel, goal, key):
-            U = sample_ensemble(key, state.center, state.sigma, sh.P, p.ensemble, sh.lo, sh.hi,
-                                p.include_nominal, p.noise_scale)
-            Z_hat = sh.forecast(qpos, qvel, U)[:, -1, :]                   # (E, 12)
-            goal = jnp.asarray(goal, U.dtype)
-            J = objective(U, Z_hat, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
-            w = mppi_weights(J, p.temperature, p.relative_temperature)
-            ctrl, post_std = weighted_command(U, w)
-            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, sh.P.shape[1])
-            return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
+        def choose(U, J):
+            return weighted_command(U, mppi_weights(J, p.temperature, p.relative_temperature))
 
-        return cycle
+        return single_pass_cycle(p, sh, choose, nominal=p.include_nominal)

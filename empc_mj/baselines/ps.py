@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 
 from ..sampling import SpreadRule
-from .common import (SamplingController, cycle_info, next_state, noise_scale_option, objective,
-                     parse_options, sample_ensemble, spread_from_config)
+from .common import (SamplingController, noise_scale_option, parse_options, single_pass_cycle,
+                     spread_from_config)
 
 OPTIONS = {"noise_scale": noise_scale_option()}
 
@@ -56,17 +56,7 @@ class PredictiveSampling(SamplingController):
     name = "ps"
 
     def build_cycle(self, sh):
-        p = self.params
+        def choose(U, J):
+            return best_member(U, J), jnp.std(U, axis=0, ddof=1)
 
-        def cycle(state, qpos, qvel, goal, key):
-            U = sample_ensemble(key, state.center, state.sigma, sh.P, p.ensemble, sh.lo, sh.hi,
-                                nominal=True, noise_scale=p.noise_scale)
-            Z_hat = sh.forecast(qpos, qvel, U)[:, -1, :]                   # (E, 12)
-            goal = jnp.asarray(goal, U.dtype)
-            J = objective(U, Z_hat, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
-            ctrl = best_member(U, J)
-            post_std = jnp.std(U, axis=0, ddof=1)
-            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, sh.P.shape[1])
-            return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
-
-        return cycle
+        return single_pass_cycle(self.params, sh, choose, nominal=True)
