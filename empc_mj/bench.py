@@ -2,8 +2,9 @@
 included) and the forecast alone, against native ``mujoco.rollout`` doing the same rollouts (same
 model, integrator step, horizon and members; C MuJoCo's RK4) in the same process.
 
-Times are medians over ``repeats`` after warm-up (compilation excluded). Not a test: the suite
-checks correctness only.
+Times are medians over ``repeats`` after warm-up (compilation excluded); the three are timed in
+turn within each repeat, so that a slower spell of the machine hits them alike. Not a test: the
+suite checks correctness only.
 """
 
 from __future__ import annotations
@@ -18,20 +19,28 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
+from . import dynamics
 from .controller import EMPC, EMPCParams
+from .dynamics import jit
 from .forecast import ForecastSpec, forecast_model, make_forecast
 from .model import DEFAULT_MODEL, analyse
+from .plant import Plant
+from .runtime import single_threaded_blas
+from .state import state_to_free_joint, wrap_error
 
 
-def _median_time(fn, repeats: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
+def median_times(fns: dict, repeats: int, warmup: int = 2) -> dict:
+    """Median wall time of each callable in ``fns``, timed round-robin ``repeats`` times."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times = {name: [] for name in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(t) for name, t in times.items()}
 
 
 def machine() -> str:
@@ -45,13 +54,52 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores; jax {jax.__version__} on {dev.platform} ({dev.device_kind})"
 
 
+def forecast_accuracy(vehicle, spec: ForecastSpec, members: int = 8) -> dict:
+    """The forecast's error at the horizon against the plant (C MuJoCo, float64, at the model's
+    own timestep), from a tilted, moving state with commands up to +-1.5 N off hover: the max
+    over members of the terminal position error [m] and of the largest state error (angles
+    wrapped). The same work as the timed forecast, on the same device."""
+    x0 = np.array([0.3, -0.2, 1.5, 0.2, -0.15, 0.7, 0.8, -0.4, 0.3, 0.3, -0.2, 0.25])
+    rng = np.random.default_rng(7)
+    U = np.clip(vehicle.trim + rng.uniform(-1.5, 1.5, (members, vehicle.nu)),
+                vehicle.ctrl_lo, vehicle.ctrl_hi)
+    qpos, qvel = state_to_free_joint(x0)
+    out = np.asarray(jit(make_forecast(vehicle, spec))(qpos, qvel, U))[:, -1]      # (members, 12)
+    plant = Plant(vehicle, spec.control_period)
+    err = []
+    for e in range(members):
+        plant.reset(x0)
+        for _ in range(spec.periods):
+            plant.step(U[e])
+        err.append(np.abs(wrap_error(out[e] - plant.state())))
+    err = np.array(err)
+    return {"horizon_pos_err_m": float(err[:, :3].max()), "horizon_state_err": float(err.max()),
+            "plant_dt_s": plant.timestep}
+
+
 def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
                    forecast_dt=0.125, repeats=20, threads=None, model=None, integrator="rk4",
-                   update_method="svd") -> list[dict]:
+                   update_method="svd", dynamics_kind="lean", unroll=1,
+                   xla_defaults=False) -> list[dict]:
+    """One row per E. The levers of ``empc-mj bench`` are the arguments: the forecast's grid and
+    integrator, its dynamics (``ForecastSpec.dynamics``), loop unrolling, the update's method, and
+    ``xla_defaults`` (XLA's default CPU options instead of ``dynamics.cpu_compiler_options``)."""
+    tuning, dynamics.XLA_CPU_TUNING = dynamics.XLA_CPU_TUNING, not xla_defaults
+    try:
+        with single_threaded_blas():
+            return _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, model,
+                          integrator, update_method, dynamics_kind, unroll, xla_defaults)
+    finally:
+        dynamics.XLA_CPU_TUNING = tuning
+
+
+def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, model, integrator,
+           update_method, dynamics_kind, unroll, xla_defaults) -> list[dict]:
     vehicle = analyse(model or DEFAULT_MODEL)
     periods = max(1, int(round(horizon / control_period)))
     spec = ForecastSpec(control_period=control_period, periods=periods, max_dt=forecast_dt,
-                        integrator=integrator)
+                        integrator=integrator, dynamics=dynamics_kind, unroll=unroll)
+    accuracy = forecast_accuracy(vehicle, spec)
     mj_model = forecast_model(vehicle, spec)
     nstep = periods * spec.substeps
     threads = threads or os.cpu_count() or 1
@@ -65,26 +113,25 @@ def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
     rows = []
     for E in ensembles:
         ctl = EMPC(vehicle, spec, EMPCParams(ensemble=E, update_method=update_method))
-        state = ctl.init()
-        key = jax.random.key(0)
-        project = _median_time(lambda: ctl.step(state, qpos, qvel, goal, key), repeats)
-        fc = jax.jit(make_forecast(vehicle, spec))
-        U_dev = jax.numpy.asarray(vehicle.trim + 0.01 * np.random.default_rng(1).standard_normal(
-            (E, vehicle.nu)), jax.numpy.result_type(float))
-        forecast_only = _median_time(lambda: fc(qpos, qvel, U_dev).block_until_ready(), repeats)
-        rng = np.random.default_rng(0)
-        U = vehicle.trim + 0.01 * rng.standard_normal((E, vehicle.nu))
+        state, key = ctl.init(), jax.random.key(0)
+        fc = jit(make_forecast(vehicle, spec))
+        U = vehicle.trim + 0.01 * np.random.default_rng(1).standard_normal((E, vehicle.nu))
+        U_dev = jax.numpy.asarray(U, jax.numpy.result_type(float))
         control = np.repeat(U[:, None, :], nstep, axis=1)            # (E, nstep, nu) held
         init = np.tile(x0, (E, 1))
         out = np.empty((E, nstep, x0.size))
-        native = _median_time(lambda: rollout.rollout(mj_model, datas, init, control,
-                                                      state=out), repeats)
+        t = median_times({
+            "cycle": lambda: jax.block_until_ready(ctl.step(state, qpos, qvel, goal, key)),
+            "forecast": lambda: fc(qpos, qvel, U_dev).block_until_ready(),
+            "native": lambda: rollout.rollout(mj_model, datas, init, control, state=out),
+        }, repeats)
         rows.append({"ensemble": E, "horizon_s": periods * control_period,
                      "forecast_dt_s": spec.dt, "steps": nstep, "integrator": integrator,
-                     "update_method": update_method, "project_s": project,
-                     "forecast_s": forecast_only, "forecast_ratio": forecast_only / native,
-                     "native_s": native, "ratio": project / native, "native_threads": threads,
-                     "machine": machine()})
+                     "dynamics": dynamics_kind, "unroll": unroll, "xla_defaults": xla_defaults,
+                     "update_method": update_method, "project_s": t["cycle"],
+                     "forecast_s": t["forecast"], "forecast_ratio": t["forecast"] / t["native"],
+                     "native_s": t["native"], "ratio": t["cycle"] / t["native"],
+                     "native_threads": threads, **accuracy, "machine": machine()})
     return rows
 
 
@@ -93,8 +140,13 @@ def print_table(rows: list[dict]) -> None:
         return
     print(f"machine: {rows[0]['machine']}")
     print(f"horizon {rows[0]['horizon_s']} s, forecast dt {rows[0]['forecast_dt_s']:.4g} s "
-          f"({rows[0]['steps']} steps, {rows[0]['integrator']}, update {rows[0]['update_method']}),"
-          f" native threads {rows[0]['native_threads']}")
+          f"({rows[0]['steps']} steps, {rows[0]['integrator']}, dynamics {rows[0]['dynamics']}, "
+          f"unroll {rows[0]['unroll']}, update {rows[0]['update_method']}"
+          f"{', XLA defaults' if rows[0]['xla_defaults'] else ''}), "
+          f"native threads {rows[0]['native_threads']}")
+    print(f"forecast error at the horizon vs the plant (C MuJoCo, {rows[0]['plant_dt_s'] * 1e3:g} ms"
+          f" steps): position {rows[0]['horizon_pos_err_m']:.1e} m, "
+          f"any variable {rows[0]['horizon_state_err']:.1e}")
     print(f"{'E':>7} {'EMPC cycle [ms]':>16} {'forecast [ms]':>14} {'native rollout [ms]':>20} "
           f"{'cycle/native':>13} {'forecast/native':>16}")
     for r in rows:

@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 from .errors import RunDiverged, UserError
+from .runtime import enable_compilation_cache, single_threaded_blas
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,6 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--integrator", choices=["rk4", "mjx"], default="rk4",
                    help="forecast integrator (see README: Accuracy of the forecast)")
     b.add_argument("--update-method", choices=["svd", "gram"], default="svd")
+    b.add_argument("--dynamics", choices=["lean", "forward"], default="lean",
+                   help="rk4 forecast's dynamics: MJX's smooth pipeline with an unrolled solve "
+                        "(lean) or mjx.forward")
+    b.add_argument("--unroll", type=int, default=1, help="horizon periods per compiled loop step")
+    b.add_argument("--xla-defaults", action="store_true",
+                   help="XLA's default CPU options instead of the forecast's tuned ones")
     b.add_argument("--repeats", type=int, default=20)
     b.add_argument("--threads", type=int, default=None, help="native rollout threads (default: all cores)")
     b.add_argument("--model", help="MJCF file (default: the paper's quadrotor)")
@@ -157,7 +163,9 @@ def cmd_bench(args) -> int:
     rows = bench_forecast(ensembles=args.ensemble, horizon=args.horizon,
                           control_period=args.control_period, forecast_dt=args.forecast_dt,
                           repeats=args.repeats, threads=args.threads, model=args.model,
-                          integrator=args.integrator, update_method=args.update_method)
+                          integrator=args.integrator, update_method=args.update_method,
+                          dynamics_kind=args.dynamics, unroll=args.unroll,
+                          xla_defaults=args.xla_defaults)
     if args.json:
         for row in rows:
             print(json.dumps(row))
@@ -179,23 +187,13 @@ def cmd_compare(args) -> int:
     return 0
 
 
-def enable_compilation_cache() -> None:
-    """Persist compiled XLA programs so a second run with the same configuration skips the
-    compile. Location: $EMPC_MJ_CACHE_DIR, default ~/.cache/empc-mj/jax; set it to "" to disable."""
-    path = os.environ.get("EMPC_MJ_CACHE_DIR", str(Path.home() / ".cache" / "empc-mj" / "jax"))
-    if not path:
-        return
-    import jax
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-
-
 def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
         enable_compilation_cache()
-        return {"run": cmd_run, "bench": cmd_bench, "figures": cmd_figures,
-                "list": cmd_list, "compare": cmd_compare}[args.command](args)
+        with single_threaded_blas():
+            return {"run": cmd_run, "bench": cmd_bench, "figures": cmd_figures,
+                    "list": cmd_list, "compare": cmd_compare}[args.command](args)
     except UserError as exc:
         print(f"empc-mj: error: {exc}", file=sys.stderr)
         return 2

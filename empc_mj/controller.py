@@ -13,11 +13,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .dynamics import jit, jit_key
 from .forecast import ForecastSpec, make_forecast
 from .model import Vehicle
 from .sampling import SpreadRule, sample_prior, select
 from .state import ANGLE_MASK, POS
-from .update import empc_update, whitened_anomalies
+from .update import empc_update, weakest_singular
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,23 @@ class CycleInfo(NamedTuple):
                                  #    4): the weakest one's spread in units of rho (>> 1 healthy)
 
 
+def jit_cycle(cycle, vehicle: Vehicle):
+    """Compile ``cycle(state, qpos, qvel, goal, key)``; returns a function of the same arguments
+    that sends the three host vectors to the device as one array: each host-to-device transfer
+    costs ~0.1 ms on a GPU, as much as a step of the forecast."""
+    nq, nv = vehicle.model.nq, vehicle.model.nv
+
+    def unpacked(state, x, key):
+        return cycle(state, x[:nq], x[nq:nq + nv], x[nq + nv:], key)
+
+    compiled, dtype = jit(unpacked), np.dtype(jnp.result_type(float))
+
+    def call(state, qpos, qvel, goal, key):
+        x = np.concatenate([np.ravel(qpos), np.ravel(qvel), np.ravel(goal)]).astype(dtype)
+        return compiled(state, x, key)
+    return call
+
+
 _CACHE: dict = {}
 TRACE_COUNT = {"cycle": 0}   # incremented only while tracing: tests use it to prove no recompile
 
@@ -56,9 +74,9 @@ class EMPC:
 
     def __init__(self, vehicle: Vehicle, spec: ForecastSpec, params: EMPCParams):
         self.vehicle, self.spec, self.params = vehicle, spec, params
-        key = (vehicle.path, vehicle.sha256, spec, params)
+        key = (vehicle.path, vehicle.sha256, spec, params, jit_key())
         if key not in _CACHE:
-            _CACHE[key] = jax.jit(self._build_cycle())
+            _CACHE[key] = jit_cycle(self._build_cycle(), vehicle)
         self._cycle = _CACHE[key]
 
     def init(self) -> EMPCState:
@@ -89,10 +107,9 @@ class EMPC:
             post_std = jnp.std(U_post, axis=0, ddof=1)                # (nu,)
             new_state = EMPCState(center=ctrl,
                                   sigma=p.spread.next_sigma(state.sigma, post_std, P))
-            sv = jnp.linalg.svd(whitened_anomalies(Z_hat, rho, mask), compute_uv=False)
             info = CycleInfo(posterior_std=post_std, prior_sigma=state.sigma,
                              forecast_pos=Z_hat[:, POS], forecast_mean=Z_hat.mean(axis=0),
-                             weakest_singular=sv[min(P.shape[1], sv.shape[0]) - 1])
+                             weakest_singular=weakest_singular(Z_hat, rho, P.shape[1], mask))
             return ctrl, new_state, info
 
         return cycle

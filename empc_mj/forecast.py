@@ -4,8 +4,8 @@
     z_N = g(x_N, u_0)                                                  (performance projection)
 
 Each member's command is held for the whole horizon of N control periods; the forecast integrates
-``substeps`` steps per period, with the fourth-order RK4 of ``integrate.py`` over ``mjx.forward``
-(default, ``integrator="rk4"``) or with ``mjx.step`` and the model's own integrator
+``substeps`` steps per period, with the fourth-order RK4 of ``integrate.py`` over MJX's dynamics
+(``dynamics.py``; default, ``integrator="rk4"``) or with ``mjx.step`` and the model's own integrator
 (``integrator="mjx"``). ``jax.vmap`` runs the members side by side, ``lax.scan`` marches
 over the periods. The per-period states are returned, not only the terminal one, so that trajectory
 tracking (the paper's M^traj) can use the same rollouts.
@@ -26,6 +26,7 @@ import numpy as np
 with contextlib.redirect_stdout(io.StringIO()):   # MJX prints a notice when warp is absent
     from mujoco import mjx
 
+from .dynamics import make_qacc
 from .errors import UserError
 from .integrate import JointLayout, rk4_step
 from .model import Vehicle
@@ -44,6 +45,8 @@ class ForecastSpec:
     periods: int            # N, horizon = N * control_period
     max_dt: float           # s, the forecast's largest integrator step
     integrator: str = "rk4"   # "rk4": integrate.rk4_step; "mjx": mjx.step, the model's integrator
+    dynamics: str = "lean"    # rk4 only. "lean": dynamics.smooth_qacc; "forward": mjx.forward
+    unroll: int = 1           # periods per iteration of the compiled loop (lax.scan's unroll)
 
     @property
     def substeps(self) -> int:
@@ -104,9 +107,12 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         raise UserError(f"{vehicle.path}: the MJX forecast cannot use this model "
                         f"(unsupported by MJX: {msg})") from None
     qa, va, substeps = vehicle.qpos_adr, vehicle.qvel_adr, spec.substeps
+    if spec.dynamics not in ("lean", "forward"):
+        raise UserError(f"unknown forecast dynamics {spec.dynamics!r} (lean or forward)")
     if spec.integrator == "rk4":
+        qacc = make_qacc(mx, unroll=spec.dynamics == "lean", applied=False)  # no applied forces
         layout, dt = JointLayout(model), spec.dt
-        step = lambda _, d: rk4_step(mjx, mx, layout, d, dt)   # noqa: E731
+        step = lambda _, d: rk4_step(qacc, layout, d, dt)      # noqa: E731
     elif spec.integrator == "mjx":
         step = lambda _, d: mjx.step(mx, d)                     # noqa: E731
     else:
@@ -116,10 +122,10 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         data = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
 
         def period(data, _):
-            data = jax.lax.fori_loop(0, substeps, step, data)
+            data = jax.lax.fori_loop(0, substeps, step, data, unroll=spec.unroll > 1)
             return data, free_joint_to_state(data.qpos[qa:qa + 7], data.qvel[va:va + 6])
 
-        _, states = jax.lax.scan(period, data, None, length=spec.periods)
+        _, states = jax.lax.scan(period, data, None, length=spec.periods, unroll=spec.unroll)
         return states                                        # (N, 12)
 
     def forecast(qpos, qvel, U):

@@ -5,8 +5,9 @@ RK-weighted body rate, which is only second-order accurate in attitude: over a 1
 50 ms steps it sits ~3e-5 m from C MuJoCo's RK4. Here RK4 runs on the position coordinates
 themselves, with the quaternion rate q' = 1/2 q (0, w) as the derivative and the quaternion
 renormalised after the step, so the error is fourth order: ~4e-6 m at 125 ms steps. Each step
-costs the same four ``mjx.forward`` evaluations as MJX's RK4; the forecast gets the accuracy of
-a 2.5x finer grid for free. The dynamics are MJX's (``mjx.forward``); only the quadrature is ours.
+costs the same four evaluations of the dynamics as MJX's RK4; the forecast gets the accuracy of
+a 2.5x finer grid for free. The dynamics are MJX's (``dynamics.make_qacc``); only the quadrature
+is ours.
 """
 
 from __future__ import annotations
@@ -60,13 +61,13 @@ class JointLayout:
         return jnp.concatenate(parts)
 
 
-def rk4_step(mjx, mx, layout: JointLayout, data, dt: float):
-    """One classical RK4 step of (qpos, qvel) with the controls in ``data`` held."""
+def rk4_step(qacc, layout: JointLayout, data, dt: float):
+    """One classical RK4 step of (qpos, qvel) with the controls in ``data`` held; ``qacc(data)``
+    gives the accelerations (``dynamics.make_qacc``)."""
     q0, v0 = data.qpos, data.qvel
 
     def f(q, v):
-        d = mjx.forward(mx, data.replace(qpos=q, qvel=v))
-        return layout.qpos_rate(q, v), d.qacc
+        return layout.qpos_rate(q, v), qacc(data.replace(qpos=q, qvel=v))
 
     k1q, k1v = f(q0, v0)
     k2q, k2v = f(q0 + 0.5 * dt * k1q, v0 + 0.5 * dt * k1v)

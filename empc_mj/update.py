@@ -9,6 +9,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from .linalg import spd_solve
+
 
 def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goals=False,
                 svd_rtol=0.0, ctrl_lo=None, ctrl_hi=None, method="svd"):
@@ -45,10 +47,13 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
       svd_rtol: drop singular values below ``svd_rtol * Sigma_max`` (paper: "one may truncate
         the eigenspectrum"); 0 keeps them all.
       ctrl_lo, ctrl_hi: (nu,) actuator bounds; the posterior is clipped to them.
-      method: "svd" (the paper's square-root form) or "gram": the same W and Sigma from the
-        eigendecomposition of the small (O, O) matrix S^T S = W Sigma^2 W^T, so that
-        V Sigma (Sigma^2 + I)^{-1} W^T = S W (Sigma^2 + I)^{-1} W^T. Identical in exact
-        arithmetic; cheaper where a tall SVD is slow (GPUs, large E).
+      method: "svd" (the paper's square-root form) or "gram", the same gain from the small
+        (O, O) matrix S^T S = W Sigma^2 W^T: V Sigma (Sigma^2 + I)^{-1} W^T =
+        S (S^T S + I)^{-1}, so U+ = U + D (S^T S + I)^{-1} S^T A, one (O, O) Cholesky solve
+        (``linalg.spd_solve``, unrolled); with ``svd_rtol`` the truncation needs the spectrum,
+        taken from the eigendecomposition of S^T S. Identical in exact arithmetic; far cheaper
+        than a tall SVD on GPUs and at large E. Float32 round-off on the squared spectrum is
+        ~1e-7 Sigma_max^2, small beside the 1 that S^T S + I adds.
 
     Returns:
       (E, nu) posterior control ensemble U+.
@@ -66,12 +71,13 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
             gain = jnp.where(sig > svd_rtol * sig[0], gain, 0.0)
         # (M_N - I)^T A without forming the (E, E) message: O(E * O) memory at any E.
         U_post = U + ((D @ Wt.T) * gain) @ (V.T @ A)                # (E, nu)
-    elif method == "gram":
+    elif method == "gram" and svd_rtol > 0.0:
         lam, W = jnp.linalg.eigh(S.T @ S)                           # Sigma^2, W (ascending)
-        inv = 1.0 / (lam + 1.0)
-        if svd_rtol > 0.0:
-            inv = jnp.where(lam > svd_rtol ** 2 * lam[-1], inv, 0.0)
+        inv = jnp.where(lam > svd_rtol ** 2 * lam[-1], 1.0 / (lam + 1.0), 0.0)
         U_post = U + ((D @ W) * inv) @ (W.T @ (S.T @ A))            # (E, nu)
+    elif method == "gram":
+        G = S.T @ S + jnp.eye(S.shape[1], dtype=S.dtype)            # (O, O) = W (Sigma^2+I) W^T
+        U_post = U + D @ spd_solve(G, S.T @ A)                      # (E, nu)
     else:
         raise ValueError(f"unknown method {method!r}")
     if ctrl_lo is not None or ctrl_hi is not None:
@@ -90,6 +96,20 @@ def whitened_anomalies(Z_hat, rho, angle_mask=None):
     # Anomalies about member 0 first, so an ensemble straddling +-pi stays contiguous.
     dZ = _wrapped(Z_hat - Z_hat[0], angle_mask)
     return (dZ - dZ.mean(axis=0)) / rho / jnp.sqrt(Z_hat.shape[0] - 1.0)
+
+
+def weakest_singular(Z_hat, rho, k, angle_mask=None):
+    """The k-th largest singular value of ``whitened_anomalies`` (k = the perturbed directions):
+    the gain-health diagnostic of each cycle.
+
+    From the eigenvalues of the small Gram matrix S^T S (O, O) rather than a tall (E, O) SVD:
+    on a GPU the SVD's library calls cost about as much as the rest of the update. Float32
+    round-off in an eigenvalue is ~1e-7 of the largest, far below the values that matter
+    (near 1: the gain sigma^2 / (sigma^2 + 1) halves).
+    """
+    S = whitened_anomalies(Z_hat, rho, angle_mask)                 # (E, O)
+    lam = jnp.linalg.eigvalsh(S.T @ S)                              # ascending Sigma^2
+    return jnp.sqrt(jnp.maximum(lam[lam.shape[0] - min(k, lam.shape[0])], 0.0))
 
 
 def _wrapped(d, angle_mask):

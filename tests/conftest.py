@@ -6,6 +6,7 @@ import jax
 import numpy as np
 import pytest
 
+from empc_mj.dynamics import jit
 from empc_mj.forecast import ForecastSpec, make_forecast
 from empc_mj.model import DEFAULT_MODEL, analyse
 
@@ -30,9 +31,9 @@ def forecast(vehicle, forecast_spec):
 
 @pytest.fixture(scope="session")
 def rk4_forecast(vehicle):
-    """The controller's default forecast: the fourth-order RK4 over ``mjx.forward`` at
+    """The controller's default forecast: the fourth-order RK4 over MJX's dynamics at
     0.125 s, and the same at 0.05 s (to compare with C MuJoCo's RK4 on one grid)."""
-    return {dt: jax.jit(make_forecast(vehicle, ForecastSpec(0.25, 4, dt, integrator="rk4")))
+    return {dt: jit(make_forecast(vehicle, ForecastSpec(0.25, 4, dt, integrator="rk4")))
             for dt in (0.125, 0.05)}
 
 

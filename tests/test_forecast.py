@@ -251,3 +251,25 @@ def test_cpu_batched_forecast_equals_vmap(vehicle, case, monkeypatch):
     batched = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"],
                                                                case["U"]))
     np.testing.assert_allclose(batched, whole, rtol=1e-6, atol=1e-6)
+
+
+def test_forecast_fast_paths_give_the_reference_result(vehicle, case, rk4_forecast, monkeypatch):
+    """The default forecast (lean dynamics, tuned XLA CPU options) against (a) ``mjx.forward``
+    as its dynamics, (b) XLA's default CPU options and (c) the loop unrolled two periods at a
+    time: every per-period state within 1e-5 relative (float32 round-off, ~1e-6)."""
+    import empc_mj.dynamics as D
+    ref = np.asarray(rk4_forecast[0.125](case["qpos"], case["qvel"], case["U"]))
+    args = (case["qpos"], case["qvel"], case["U"])
+    spec = ForecastSpec(0.25, 4, 0.125, dynamics="forward")
+    variants = {"mjx.forward": D.jit(make_forecast(vehicle, spec))(*args)}
+    monkeypatch.setattr(D, "XLA_CPU_TUNING", False)
+    assert D.cpu_compiler_options() == {}
+    variants["XLA defaults"] = D.jit(make_forecast(vehicle, ForecastSpec(0.25, 4, 0.125)))(*args)
+    monkeypatch.undo()
+    short = ForecastSpec(0.25, 2, 0.125, unroll=2)
+    variants["unrolled"] = np.concatenate(
+        [D.jit(make_forecast(vehicle, short))(*args), ref[:, 2:]], axis=1)
+    for name, out in variants.items():
+        err = rel_err(out, ref)
+        print(f"{name}: max rel err {err.max():.1e}")
+        assert err.max() <= 1e-5, name

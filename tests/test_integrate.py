@@ -1,16 +1,21 @@
 """The forecast's RK4 (integrate.py) on a model with free, ball and hinge joints, against C
-MuJoCo's RK4 (``mj_step``) on the same grid."""
+MuJoCo's RK4 (``mj_step``) on the same grid; the forecast's dynamics (dynamics.py) against
+``mjx.forward``."""
 
 import contextlib
 import io
+from pathlib import Path
 
 import jax
 import mujoco
 import numpy as np
+import pytest
 
 with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
+from empc_mj.dynamics import has_constraints, make_qacc, smooth_qacc
+from empc_mj.linalg import spd_solve
 from empc_mj.integrate import JointLayout, quat_rate, rk4_step
 
 XML = """
@@ -61,7 +66,7 @@ def test_rk4_step_matches_c_rk4_on_free_ball_hinge():
     d.ctrl[:] = 0.3
     mx = mjx.put_model(m)
     layout = JointLayout(m)
-    step = jax.jit(lambda dd: rk4_step(mjx, mx, layout, dd, m.opt.timestep))
+    step = jax.jit(lambda dd: rk4_step(make_qacc(mx), layout, dd, m.opt.timestep))
     dx = mjx.make_data(mx).replace(qpos=d.qpos.astype(np.float32), qvel=d.qvel.astype(np.float32),
                                    ctrl=d.ctrl.astype(np.float32))
     for _ in range(40):
@@ -69,3 +74,83 @@ def test_rk4_step_matches_c_rk4_on_free_ball_hinge():
         mujoco.mj_step(m, d)
     np.testing.assert_allclose(np.asarray(dx.qpos), d.qpos, atol=1e-5)
     np.testing.assert_allclose(np.asarray(dx.qvel), d.qvel, rtol=1e-5, atol=1e-5)
+
+
+# --- the forecast's dynamics (dynamics.py) against mjx.forward ---------------------------------
+
+# One model per kind of actuation and passive force (the X quad and the hexarotor are built like
+# the paper's quadrotor: motors on rotor sites).
+MODELS = [Path(__file__).resolve().parents[1] / "models" / f"{name}.xml"
+          for name in ("quadrotor", "microquad", "quadrotor_fluid")]
+
+
+@pytest.mark.parametrize("n, k", [(1, None), (6, None), (12, None), (12, 4)])
+def test_spd_solve_matches_numpy(n, k):
+    """Unrolled Cholesky solve of a random SPD system (condition ~1e3; one right-hand side or
+    k of them) against NumPy's float64 solve: float32 relative error ~cond * eps ~1e-4;
+    tolerance 1e-3 of max |x|."""
+    rng = np.random.default_rng(n)
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    M = Q @ np.diag(np.logspace(0, 3, n)) @ Q.T
+    b = rng.standard_normal(n if k is None else (n, k))
+    x = np.asarray(jax.jit(spd_solve)(M.astype(np.float32), b.astype(np.float32)))
+    ref = np.linalg.solve(M, b)
+    np.testing.assert_allclose(x, ref, atol=1e-3 * np.abs(ref).max())
+
+
+def _random_data(m, seed):
+    rng = np.random.default_rng(seed)
+    d = mujoco.MjData(m)
+    d.qpos[:] = m.qpos0
+    d.qpos[:3] += rng.uniform(-1, 1, 3)
+    q = rng.standard_normal(4)
+    d.qpos[3:7] = q / np.linalg.norm(q)
+    d.qvel[:] = rng.uniform(-1, 1, m.nv)
+    lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+    d.ctrl[:] = rng.uniform(lo, hi)
+    return d
+
+
+@pytest.mark.parametrize("path", MODELS + ["free-ball-hinge"], ids=lambda p: getattr(p, "stem", p))
+def test_smooth_qacc_matches_mjx_forward(path):
+    """``smooth_qacc`` (MJX's smooth pipeline + unrolled solve) against ``mjx.forward``'s qacc,
+    both float32, on shipped models (site rotors, one-site thrust and moments, fluid drag) and on a free/hinge/ball chain with joint damping (passive
+    forces), at 4 random states and commands with random applied forces (qfrc_applied,
+    xfrc_applied): within 1e-5 relative to max |qacc| (measured ~1e-7). ``applied=False`` is
+    checked on the same states without applied forces."""
+    m = (mujoco.MjModel.from_xml_string(XML) if path == "free-ball-hinge"
+         else mujoco.MjModel.from_xml_path(str(path)))
+    if m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST:
+        m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4      # as forecast.mjx_overrides
+    mx = mjx.put_model(m)
+    assert not has_constraints(mx)
+    rng = np.random.default_rng(0)
+    ds = [_random_data(m, seed) for seed in range(4)]
+    stack = lambda xs: np.stack(xs).astype(np.float32)   # noqa: E731
+    free = mjx.make_data(mx)
+    free = jax.vmap(lambda q, v, u: free.replace(qpos=q, qvel=v, ctrl=u))(
+        stack([d.qpos for d in ds]), stack([d.qvel for d in ds]), stack([d.ctrl for d in ds]))
+    pushed = free.replace(qfrc_applied=stack(rng.standard_normal((4, m.nv))),
+                          xfrc_applied=stack(rng.standard_normal((4, m.nbody, 6))))
+    forward = jax.jit(jax.vmap(lambda dd: mjx.forward(mx, dd).qacc))
+    for dx, applied in ((pushed, True), (free, False)):
+        ref = np.asarray(forward(dx))
+        got = np.asarray(jax.jit(jax.vmap(lambda dd: smooth_qacc(mx, dd, applied)))(dx))
+        np.testing.assert_allclose(got, ref, atol=1e-5 * np.abs(ref).max())
+
+
+def test_make_qacc_falls_back_to_mjx_forward_with_constraints():
+    """A model with contact rows (a floor, contacts on) takes ``mjx.forward`` unchanged: in
+    contact its qacc includes the constraint forces and equals mjx.forward's exactly."""
+    m = mujoco.MjModel.from_xml_string("""
+    <mujoco><option timestep="0.005"/>
+      <worldbody><geom type="plane" size="5 5 0.1"/>
+        <body pos="0 0 0.09"><freejoint/><geom type="sphere" size="0.1" mass="1"/></body>
+      </worldbody></mujoco>""")
+    mx = mjx.put_model(m)
+    assert has_constraints(mx)
+    dx = mjx.make_data(mx).replace(qpos=np.asarray(m.qpos0, np.float32))
+    ref = np.asarray(jax.jit(mjx.forward)(mx, dx).qacc)
+    got = np.asarray(jax.jit(make_qacc(mx))(dx))
+    assert ref[2] > 0                          # the floor pushes the sphere up
+    np.testing.assert_array_equal(got, ref)

@@ -198,3 +198,23 @@ def test_angle_wrapping_across_pi(straddle):
     if not straddle:
         naive = update(U, wrapped, z, rho)
         assert np.abs(naive - U).max() > 50 * np.abs(got - U).max()
+
+
+def test_weakest_singular_from_the_gram_matrix_in_float32():
+    """The cycle's diagnostic (eigenvalues of S^T S, float32) against NumPy's float64 SVD of S
+    for forecast-like spreads: whitened singular values from 1e3 down to ~0.5 (a poorly resolved
+    direction). The k-th value within 1e-3 relative for k = 1..4 (float32: ~1e-7 * s_max^2 / s_k^2
+    relative)."""
+    from empc_mj.update import weakest_singular, whitened_anomalies
+    rng = np.random.default_rng(4)
+    E, O = 100, 12
+    rho = np.full(O, 1e-3)
+    Q, _ = np.linalg.qr(rng.standard_normal((O, O)))
+    Z = rng.standard_normal((E, O)) @ np.diag(np.geomspace(1.0, 5e-4, O)) @ Q.T
+    S = np.asarray(whitened_anomalies(jnp.asarray(Z), jnp.asarray(rho)))
+    ref = np.linalg.svd(S, compute_uv=False)
+    assert ref[0] > 500 and ref[3] < 200
+    with jax.enable_x64(False):
+        for k in (1, 2, 3, 4):
+            got = float(weakest_singular(jnp.asarray(Z, jnp.float32), jnp.asarray(rho, jnp.float32), k))
+            assert got == pytest.approx(ref[k - 1], rel=1e-3)

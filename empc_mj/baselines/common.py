@@ -31,13 +31,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..controller import CycleInfo
+from ..controller import CycleInfo, jit_cycle
+from ..dynamics import jit_key
 from ..errors import UserError
 from ..forecast import ForecastSpec, make_forecast
 from ..model import Vehicle
 from ..sampling import SpreadRule, sample_prior
 from ..state import ANGLE_MASK, POS, wrap_error
-from ..update import whitened_anomalies
+from ..update import weakest_singular
 
 _CACHE: dict = {}
 TRACE_COUNT: dict = {}   # controller name -> times its cycle was traced (tests: no recompile)
@@ -126,13 +127,6 @@ def objective(U, Z_hat, goal, rho, center, sigma, P_pinv, angle_mask=ANGLE_MASK)
     return jnp.where(jnp.isfinite(J), J, jnp.inf)
 
 
-def weakest_singular(Z_hat, rho, k, angle_mask=ANGLE_MASK):
-    """The k-th whitened singular value of the forecast ensemble (k = the perturbed directions,
-    the columns of P), exactly as EMPC logs it."""
-    sv = jnp.linalg.svd(whitened_anomalies(Z_hat, rho, jnp.asarray(angle_mask)), compute_uv=False)
-    return sv[min(k, sv.shape[0]) - 1]
-
-
 def sample_ensemble(key, center, sigma, P, E, lo, hi, nominal: bool, noise_scale: float = 1.0):
     """The first guess (``sampling.sample_prior`` at ``noise_scale`` times the prior sigma; 1 is
     EMPC's own draw); with ``nominal`` member 0 is the centre itself (predictive sampling's
@@ -163,9 +157,9 @@ class SamplingController:
 
     def __init__(self, vehicle: Vehicle, spec: ForecastSpec, params):
         self.vehicle, self.spec, self.params = vehicle, spec, params
-        key = (type(self).__name__, vehicle.path, vehicle.sha256, spec, params)
+        key = (type(self).__name__, vehicle.path, vehicle.sha256, spec, params, jit_key())
         if key not in _CACHE:
-            _CACHE[key] = jax.jit(self._traced(self.build_cycle(self._shared())))
+            _CACHE[key] = jit_cycle(self._traced(self.build_cycle(self._shared())), vehicle)
         self._cycle = _CACHE[key]
 
     @property
@@ -213,7 +207,8 @@ def cycle_info(post_std, sigma, Z_hat, Z_prior, rho, k) -> CycleInfo:
     the gain-health singular value from the prior-drawn ensemble ``Z_prior``."""
     return CycleInfo(posterior_std=post_std, prior_sigma=sigma, forecast_pos=Z_hat[:, POS],
                      forecast_mean=Z_hat.mean(axis=0),
-                     weakest_singular=weakest_singular(Z_prior, rho, k))
+                     weakest_singular=weakest_singular(Z_prior, rho, k,
+                                                       jnp.asarray(ANGLE_MASK)))
 
 
 def spread_from_config(config) -> SpreadRule:

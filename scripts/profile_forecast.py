@@ -1,0 +1,115 @@
+"""Where one forecast's time goes: a JAX profiler trace of the compiled forecast, summarised.
+
+    python scripts/profile_forecast.py [--ensemble 1024] [--dynamics lean|forward]
+        [--forecast-dt 0.125] [--cycle [--update-method gram]] [--top 25] [--out PREFIX]
+
+With --cycle the whole EMPC cycle is traced (sampling, forecast, update, median, the host
+round trip) instead of the forecast alone.
+Prints the median wall time of the forecast, the number of device operations per call (XLA
+thunks on the CPU, kernels and library calls on a GPU) and the most expensive ones with the
+stage of MJX's pipeline they come from. With --out, writes PREFIX.txt (the summary) and
+PREFIX.hlo (the optimised HLO the names refer to).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import gzip
+import json
+import re
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from empc_mj.controller import EMPC, EMPCParams
+from empc_mj.dynamics import jit
+from empc_mj.forecast import ForecastSpec, make_forecast
+from empc_mj.model import DEFAULT_MODEL, analyse
+from empc_mj.runtime import single_threaded_blas
+from empc_mj.state import state_to_free_joint
+
+HOST = ("Thunk", "$", "Pjit", "Common", "Slinky", "DevicePut", "Execute", "PjRt", "cu", "Stream",
+        "Buffer", "Transfer", "Tpu", "Host", "Memcpy", "Py")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--ensemble", "-E", type=int, default=1024)
+    p.add_argument("--dynamics", choices=["lean", "forward"], default="lean")
+    p.add_argument("--forecast-dt", type=float, default=0.125)
+    p.add_argument("--cycle", action="store_true", help="trace the whole EMPC cycle")
+    p.add_argument("--update-method", choices=["svd", "gram"], default="svd")
+    p.add_argument("--calls", type=int, default=5, help="calls traced")
+    p.add_argument("--top", type=int, default=25)
+    p.add_argument("--out", help="prefix for PREFIX.txt and PREFIX.hlo")
+    a = p.parse_args(argv)
+    vehicle = analyse(DEFAULT_MODEL)
+    spec = ForecastSpec(0.25, 4, a.forecast_dt, dynamics=a.dynamics)
+    fc = jit(make_forecast(vehicle, spec))
+    qpos, qvel = state_to_free_joint(np.r_[0, 0, 1, 0.1, -0.1, 0.3, np.zeros(6)])
+    U = jax.numpy.asarray(vehicle.trim + 0.01 * np.random.default_rng(1).standard_normal(
+        (a.ensemble, vehicle.nu)), jax.numpy.result_type(float))
+    run = lambda: fc(qpos, qvel, U).block_until_ready()   # noqa: E731
+    if a.cycle:
+        ctl = EMPC(vehicle, spec, EMPCParams(ensemble=a.ensemble, update_method=a.update_method))
+        state, key, goal = ctl.init(), jax.random.key(0), np.r_[1.0, 1.0, 1.0, np.zeros(9)]
+        run = lambda: jax.block_until_ready(ctl.step(state, qpos, qvel, goal, key))  # noqa: E731
+    with single_threaded_blas():
+        for _ in range(3):
+            run()
+        times = []
+        for _ in range(20):
+            t0 = time.perf_counter()
+            run()
+            times.append(time.perf_counter() - t0)
+        trace_dir = tempfile.mkdtemp(prefix="empc-mj-trace-")
+        jax.profiler.start_trace(trace_dir)
+        for _ in range(a.calls):
+            run()
+        jax.profiler.stop_trace()
+    hlo = "" if a.cycle else fc.lower(qpos, qvel, U).compile().as_text()
+    stage = {}
+    for line in hlo.splitlines():
+        m = re.match(r"\s*%?(\S+) = \S+ .*?op_name=\"([^\"]+)\"", line)
+        if m:
+            stage[m.group(1)] = m.group(2).split("closed_call/")[-1].split("/")[0]
+    events = json.load(gzip.open(sorted(glob.glob(f"{trace_dir}/**/*.trace.json.gz",
+                                                  recursive=True))[-1]))["traceEvents"]
+    total, count = collections.Counter(), collections.Counter()
+    for e in events:
+        if e.get("ph") == "X" and not e["name"].startswith(HOST):
+            total[e["name"]] += e["dur"] / a.calls
+            count[e["name"]] += 1 / a.calls
+    by_stage = collections.Counter()
+    for name, us in total.items():
+        by_stage[stage.get(name.split(":")[0], "other")] += us
+    what = f"EMPC cycle (update {a.update_method})" if a.cycle else "forecast"
+    lines = [f"device: {jax.devices()[0].device_kind}; {what}; E = {a.ensemble}, dynamics {a.dynamics}, "
+             f"dt {spec.dt} s ({spec.periods * spec.substeps} RK4 steps)",
+             f"median wall time per call: {1e3 * statistics.median(times):.3f} ms",
+             f"device operations per call: {sum(count.values()):.0f} "
+             f"({sum(count.values()) / (4 * spec.periods * spec.substeps):.0f} per evaluation "
+             f"of the dynamics), busy {sum(total.values()) / 1e3:.3f} ms",
+             "", "by stage [us per call]:"]
+    lines += [f"  {us:10.0f}  {name}" for name, us in by_stage.most_common(10)]
+    lines += ["", f"top {a.top} operations [us per call, calls per call]:"]
+    lines += [f"  {us:10.0f}  x{count[name]:<5.0f} {name[:60]:60s} {stage.get(name, '')}"
+              for name, us in total.most_common(a.top)]
+    text = "\n".join(lines)
+    print(text)
+    if a.out:
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out + ".txt").write_text(text + "\n")
+        if hlo:
+            Path(a.out + ".hlo").write_text(hlo)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
