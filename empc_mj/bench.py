@@ -22,6 +22,7 @@ from mujoco import rollout
 from . import dynamics
 from .controller import EMPC, EMPCParams
 from .dynamics import jit
+from .errors import UserError
 from .forecast import ForecastSpec, forecast_model, make_forecast
 from .model import DEFAULT_MODEL, analyse
 from .plant import Plant
@@ -84,6 +85,7 @@ def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
     """One row per E. The levers of ``empc-mj bench`` are the arguments: the forecast's grid and
     integrator, its dynamics (``ForecastSpec.dynamics``), loop unrolling, the update's method, and
     ``xla_defaults`` (XLA's default CPU options instead of ``dynamics.cpu_compiler_options``)."""
+    _check(ensembles, horizon, control_period, forecast_dt, repeats, unroll, threads)
     tuning, dynamics.XLA_CPU_TUNING = dynamics.XLA_CPU_TUNING, not xla_defaults
     try:
         with single_threaded_blas():
@@ -91,6 +93,20 @@ def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
                           integrator, update_method, dynamics_kind, unroll, xla_defaults)
     finally:
         dynamics.XLA_CPU_TUNING = tuning
+
+
+def _check(ensembles, horizon, control_period, forecast_dt, repeats, unroll, threads) -> None:
+    """One clear line for settings the benchmark cannot run with."""
+    bad = [f"ensemble sizes must be >= 2, got {list(ensembles)}" if min(ensembles) < 2 else "",
+           *(f"{name} must be > 0, got {value}" for name, value in (
+               ("horizon", horizon), ("control period", control_period),
+               ("forecast dt", forecast_dt)) if not value > 0),
+           f"repeats must be >= 1, got {repeats}" if repeats < 1 else "",
+           f"unroll must be >= 1, got {unroll}" if unroll < 1 else "",
+           f"threads must be >= 1, got {threads}" if threads is not None and threads < 1 else ""]
+    bad = [b for b in bad if b]
+    if bad:
+        raise UserError("bench: " + "; ".join(bad))
 
 
 def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, model, integrator,

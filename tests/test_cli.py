@@ -98,6 +98,9 @@ def bad_models(tmp_path_factory):
     (["run", "climb", "--set", "horizon=3"], "unknown keys"),
     (["run"], "give a scenario"),
     (["run", "--config", "no/such/config.json"], "cannot read configuration"),
+    (["bench", "forecast", "--ensemble", "1"], "ensemble sizes must be >= 2"),
+    (["bench", "forecast", "--forecast-dt", "0"], "forecast dt must be > 0"),
+    (["bench", "forecast", "--unroll", "0", "--repeats", "0"], "repeats must be >= 1, got 0; unroll"),
 ])
 def test_bad_input_one_line_exit_2(args, needle, bad_models, capsys, tmp_path):
     args = [a.replace("{bad}", str(bad_models)) for a in args]
