@@ -19,14 +19,13 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from . import dynamics
+from . import runtime
 from .controller import EMPC, EMPCParams
-from .dynamics import jit
 from .errors import UserError
 from .forecast import ForecastSpec, forecast_model, make_forecast
 from .model import DEFAULT_MODEL, analyse
 from .plant import Plant
-from .runtime import single_threaded_blas
+from .runtime import jit, single_threaded_blas
 from .state import state_to_free_joint, wrap_error
 
 
@@ -55,17 +54,21 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores; jax {jax.__version__} on {dev.platform} ({dev.device_kind})"
 
 
-def forecast_accuracy(vehicle, spec: ForecastSpec, members: int = 8) -> dict:
+def forecast_accuracy(vehicle, spec: ForecastSpec, forecast=None, members: int = 8) -> dict:
     """The forecast's error at the horizon against the plant (C MuJoCo, float64, at the model's
-    own timestep), from a tilted, moving state with commands up to +-1.5 N off hover: the max
+    own timestep), from a tilted, moving state with commands off hover by up to 1.5 units of the
+    vehicle's perturbation basis in each mode (+-1.5 N a mode on the paper's quadrotor): the max
     over members of the terminal position error [m] and of the largest state error (angles
-    wrapped). The same work as the timed forecast, on the same device."""
+    wrapped). ``forecast``: the compiled forecast being timed (built from ``spec`` if None)."""
     x0 = np.array([0.3, -0.2, 1.5, 0.2, -0.15, 0.7, 0.8, -0.4, 0.3, 0.3, -0.2, 0.25])
     rng = np.random.default_rng(7)
-    U = np.clip(vehicle.trim + rng.uniform(-1.5, 1.5, (members, vehicle.nu)),
-                vehicle.ctrl_lo, vehicle.ctrl_hi)
-    qpos, qvel = state_to_free_joint(x0)
-    out = np.asarray(jit(make_forecast(vehicle, spec))(qpos, qvel, U))[:, -1]      # (members, 12)
+    eps = rng.uniform(-1.5, 1.5, (members, vehicle.perturbation.shape[1]))
+    U = np.clip(vehicle.trim + eps @ vehicle.perturbation.T, vehicle.ctrl_lo, vehicle.ctrl_hi)
+    qpos, qvel = vehicle.model.qpos0.copy(), np.zeros(vehicle.model.nv)   # any other joints at rest
+    qa, va = vehicle.qpos_adr, vehicle.qvel_adr
+    qpos[qa:qa + 7], qvel[va:va + 6] = state_to_free_joint(x0)
+    forecast = forecast or jit(make_forecast(vehicle, spec))
+    out = np.asarray(forecast(qpos, qvel, U))[:, -1]                               # (members, 12)
     plant = Plant(vehicle, spec.control_period)
     err = []
     for e in range(members):
@@ -84,27 +87,30 @@ def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
                    xla_defaults=False) -> list[dict]:
     """One row per E. The levers of ``empc-mj bench`` are the arguments: the forecast's grid and
     integrator, its dynamics (``ForecastSpec.dynamics``), loop unrolling, the update's method, and
-    ``xla_defaults`` (XLA's default CPU options instead of ``dynamics.cpu_compiler_options``)."""
+    ``xla_defaults`` (XLA's default CPU options instead of ``runtime.cpu_compiler_options``)."""
     _check(ensembles, horizon, control_period, forecast_dt, repeats, unroll, threads)
-    tuning, dynamics.XLA_CPU_TUNING = dynamics.XLA_CPU_TUNING, not xla_defaults
+    tuning, runtime.XLA_CPU_TUNING = runtime.XLA_CPU_TUNING, not xla_defaults
     try:
         with single_threaded_blas():
             return _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, model,
                           integrator, update_method, dynamics_kind, unroll, xla_defaults)
     finally:
-        dynamics.XLA_CPU_TUNING = tuning
+        runtime.XLA_CPU_TUNING = tuning
 
 
 def _check(ensembles, horizon, control_period, forecast_dt, repeats, unroll, threads) -> None:
     """One clear line for settings the benchmark cannot run with."""
-    bad = [f"ensemble sizes must be >= 2, got {list(ensembles)}" if min(ensembles) < 2 else "",
-           *(f"{name} must be > 0, got {value}" for name, value in (
-               ("horizon", horizon), ("control period", control_period),
-               ("forecast dt", forecast_dt)) if not value > 0),
-           f"repeats must be >= 1, got {repeats}" if repeats < 1 else "",
-           f"unroll must be >= 1, got {unroll}" if unroll < 1 else "",
-           f"threads must be >= 1, got {threads}" if threads is not None and threads < 1 else ""]
-    bad = [b for b in bad if b]
+    bad = []
+    if min(ensembles) < 2:
+        bad.append(f"ensemble sizes must be >= 2, got {list(ensembles)}")
+    for name, value in (("horizon", horizon), ("control period", control_period),
+                        ("forecast dt", forecast_dt)):
+        if not value > 0:
+            bad.append(f"{name} must be > 0, got {value}")
+    for name, value in (("repeats", repeats), ("unroll", unroll),
+                        ("threads", 1 if threads is None else threads)):
+        if value < 1:
+            bad.append(f"{name} must be >= 1, got {value}")
     if bad:
         raise UserError("bench: " + "; ".join(bad))
 
@@ -115,7 +121,8 @@ def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, mo
     periods = max(1, int(round(horizon / control_period)))
     spec = ForecastSpec(control_period=control_period, periods=periods, max_dt=forecast_dt,
                         integrator=integrator, dynamics=dynamics_kind, unroll=unroll)
-    accuracy = forecast_accuracy(vehicle, spec)
+    fc = jit(make_forecast(vehicle, spec))            # one trace; compiled once per E
+    accuracy = forecast_accuracy(vehicle, spec, fc)
     mj_model = forecast_model(vehicle, spec)
     nstep = periods * spec.substeps
     threads = threads or os.cpu_count() or 1
@@ -130,7 +137,6 @@ def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, mo
     for E in ensembles:
         ctl = EMPC(vehicle, spec, EMPCParams(ensemble=E, update_method=update_method))
         state, key = ctl.init(), jax.random.key(0)
-        fc = jit(make_forecast(vehicle, spec))
         U = vehicle.trim + 0.01 * np.random.default_rng(1).standard_normal((E, vehicle.nu))
         U_dev = jax.numpy.asarray(U, jax.numpy.result_type(float))
         control = np.repeat(U[:, None, :], nstep, axis=1)            # (E, nstep, nu) held
@@ -160,8 +166,9 @@ def print_table(rows: list[dict]) -> None:
           f"unroll {rows[0]['unroll']}, update {rows[0]['update_method']}"
           f"{', XLA defaults' if rows[0]['xla_defaults'] else ''}), "
           f"native threads {rows[0]['native_threads']}")
-    print(f"forecast error at the horizon vs the plant (C MuJoCo, {rows[0]['plant_dt_s'] * 1e3:g} ms"
-          f" steps): position {rows[0]['horizon_pos_err_m']:.1e} m, "
+    print(f"forecast error at the horizon vs the plant (C MuJoCo, "
+          f"{rows[0]['plant_dt_s'] * 1e3:g} ms steps): "
+          f"position {rows[0]['horizon_pos_err_m']:.1e} m, "
           f"any variable {rows[0]['horizon_state_err']:.1e}")
     print(f"{'E':>7} {'EMPC cycle [ms]':>16} {'forecast [ms]':>14} {'native rollout [ms]':>20} "
           f"{'cycle/native':>13} {'forecast/native':>16}")

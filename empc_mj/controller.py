@@ -13,9 +13,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .dynamics import jit, jit_key
 from .forecast import ForecastSpec, make_forecast
 from .model import Vehicle
+from .runtime import jit, jit_key
 from .sampling import SpreadRule, sample_prior, select
 from .state import ANGLE_MASK, POS
 from .update import empc_update, weakest_singular

@@ -5,10 +5,9 @@ mass matrix ``full_m``); for a small model with no constraint rows (a free-flyin
 contacts off) the forecast skips ``mjx.forward``'s last stage, the LAPACK/cuSOLVER Cholesky and
 its two triangular solves, and solves M qacc = qfrc_smooth with a Cholesky unrolled at trace
 time (``linalg.spd_solve``), which XLA fuses into one kernel: on two CPU cores the library
-calls were a fifth of ``mjx.forward``'s time, on a GPU a third of its kernels (BENCHMARKS.md).
-Models with constraint rows
-(contacts, equality constraints, joint limits) or many degrees of freedom take ``mjx.forward``
-unchanged. ``tests/test_integrate.py`` checks both against ``mjx.forward``.
+calls were a fifth of ``mjx.forward``'s time; on a GPU the forecast went from 58 to 24 device
+operations per evaluation (BENCHMARKS.md). Models with constraint rows (contacts, equality
+constraints, joint limits) or many degrees of freedom take ``mjx.forward`` unchanged. ``tests/test_integrate.py`` checks both against ``mjx.forward``.
 """
 
 from __future__ import annotations
@@ -17,15 +16,12 @@ import contextlib
 import io
 from typing import Callable
 
-import jax
-
 with contextlib.redirect_stdout(io.StringIO()):   # MJX prints a notice when warp is absent
     from mujoco import mjx
 
 from .linalg import spd_solve
 
 UNROLL_MAX_NV = 12   # unroll the Cholesky up to this many dofs (n^3/6 scalar ops at trace time)
-XLA_CPU_TUNING = True   # False: XLA's default CPU options (``empc-mj bench --xla-defaults``)
 
 
 def has_constraints(mx) -> bool:
@@ -54,27 +50,3 @@ def make_qacc(mx, unroll: bool = True, applied: bool = True) -> Callable:
     if unroll and mx.nv <= UNROLL_MAX_NV and not has_constraints(mx):
         return lambda d: smooth_qacc(mx, d, applied)
     return lambda d: mjx.forward(mx, d).qacc
-
-
-def cpu_compiler_options() -> dict:
-    """XLA options for the forecast's compiled functions on the CPU backend, {} elsewhere.
-
-    MJX's batched kernels are thousands of tiny (6 x 6) products and reductions. On XLA's CPU
-    backend two defaults hurt them: the YNNPACK fusions (a reduction over 6 numbers per member
-    took 0.8 ms at E = 1024) and multi-threaded Eigen for small batched matrix products (0.5 ms
-    for one 6 x 6 product per member, 20 us single-threaded). Turning both off changes results only at round-off
-    (the same operations in other kernels) and halves ``mjx.forward`` there (BENCHMARKS.md).
-    """
-    if jax.default_backend() != "cpu" or not XLA_CPU_TUNING:
-        return {}
-    return {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_multi_thread_eigen": False}
-
-
-def jit_key() -> tuple:
-    """What ``jit`` adds to a compiled function's identity (for caches of compiled cycles)."""
-    return tuple(sorted(cpu_compiler_options().items()))
-
-
-def jit(fn: Callable, **kwargs) -> Callable:
-    """``jax.jit`` with ``cpu_compiler_options``: for everything that runs the forecast."""
-    return jax.jit(fn, compiler_options=cpu_compiler_options() or None, **kwargs)

@@ -1,12 +1,17 @@
-"""Process-wide settings the command line applies at its edge: the persistent compilation cache
-and single-threaded BLAS."""
+"""How the package's compiled code runs: XLA options for everything that runs the forecast
+(``jit``), and the process-wide settings the command line applies at its edge (the persistent
+compilation cache, single-threaded BLAS)."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Callable
 
+import jax
 from threadpoolctl import threadpool_limits
+
+XLA_CPU_TUNING = True   # False: XLA's default CPU options (``empc-mj bench --xla-defaults``)
 
 
 def enable_compilation_cache() -> None:
@@ -15,7 +20,6 @@ def enable_compilation_cache() -> None:
     path = os.environ.get("EMPC_MJ_CACHE_DIR", str(Path.home() / ".cache" / "empc-mj" / "jax"))
     if not path:
         return
-    import jax
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
@@ -26,3 +30,28 @@ def single_threaded_blas():
     idle threads busy-wait after each call: on two cores they took a third of the CPU from the
     next forecast or from native MuJoCo (a 1024-member rollout went from 29 to 41 ms)."""
     return threadpool_limits(limits=1, user_api="blas")
+
+
+def cpu_compiler_options() -> dict:
+    """XLA options for the forecast's compiled functions on the CPU backend, {} elsewhere.
+
+    MJX's batched kernels are thousands of tiny (6 x 6) products and reductions. On XLA's CPU
+    backend two defaults hurt them: the YNNPACK fusions (a reduction over 6 numbers per member
+    took 0.8 ms at E = 1024) and multi-threaded Eigen for small batched matrix products (0.5 ms
+    for one 6 x 6 product per member, 20 us single-threaded). Turning both off changes results
+    only at round-off (the same operations in other kernels) and halves ``mjx.forward`` there
+    (BENCHMARKS.md).
+    """
+    if jax.default_backend() != "cpu" or not XLA_CPU_TUNING:
+        return {}
+    return {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_multi_thread_eigen": False}
+
+
+def jit_key() -> tuple:
+    """What ``jit`` adds to a compiled function's identity (for caches of compiled cycles)."""
+    return tuple(sorted(cpu_compiler_options().items()))
+
+
+def jit(fn: Callable, **kwargs) -> Callable:
+    """``jax.jit`` with ``cpu_compiler_options``: for everything that runs the forecast."""
+    return jax.jit(fn, compiler_options=cpu_compiler_options() or None, **kwargs)

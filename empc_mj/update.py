@@ -52,8 +52,9 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
         S (S^T S + I)^{-1}, so U+ = U + D (S^T S + I)^{-1} S^T A, one (O, O) Cholesky solve
         (``linalg.spd_solve``, unrolled); with ``svd_rtol`` the truncation needs the spectrum,
         taken from the eigendecomposition of S^T S. Identical in exact arithmetic; far cheaper
-        than a tall SVD on GPUs and at large E. Float32 round-off on the squared spectrum is
-        ~1e-7 Sigma_max^2, small beside the 1 that S^T S + I adds.
+        than a tall SVD on GPUs and at large E. Forming S^T S squares the spectrum: float32
+        round-off is ~1e-7 Sigma_max^2 on it, which the SVD form avoids (it matters once
+        Sigma_max approaches ~1e3, i.e. a forecast spread of ~1e3 rho).
 
     Returns:
       (E, nu) posterior control ensemble U+.
@@ -104,8 +105,8 @@ def weakest_singular(Z_hat, rho, k, angle_mask=None):
 
     From the eigenvalues of the small Gram matrix S^T S (O, O) rather than a tall (E, O) SVD:
     on a GPU the SVD's library calls cost about as much as the rest of the update. Float32
-    round-off in an eigenvalue is ~1e-7 of the largest, far below the values that matter
-    (near 1: the gain sigma^2 / (sigma^2 + 1) halves).
+    round-off in an eigenvalue is ~1e-7 of the largest, so values near 1 (where the gain
+    sigma^2 / (sigma^2 + 1) halves) are resolved to ~1 % while sigma_max <~ 1e3.
     """
     S = whitened_anomalies(Z_hat, rho, angle_mask)                 # (E, O)
     lam = jnp.linalg.eigvalsh(S.T @ S)                              # ascending Sigma^2

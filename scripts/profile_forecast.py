@@ -28,10 +28,9 @@ import jax
 import numpy as np
 
 from empc_mj.controller import EMPC, EMPCParams
-from empc_mj.dynamics import jit
 from empc_mj.forecast import ForecastSpec, make_forecast
 from empc_mj.model import DEFAULT_MODEL, analyse
-from empc_mj.runtime import single_threaded_blas
+from empc_mj.runtime import jit, single_threaded_blas
 from empc_mj.state import state_to_free_joint
 
 HOST = ("Thunk", "$", "Pjit", "Common", "Slinky", "DevicePut", "Execute", "PjRt", "cu", "Stream",
@@ -90,7 +89,8 @@ def main(argv=None) -> int:
     for name, us in total.items():
         by_stage[stage.get(name.split(":")[0], "other")] += us
     what = f"EMPC cycle (update {a.update_method})" if a.cycle else "forecast"
-    lines = [f"device: {jax.devices()[0].device_kind}; {what}; E = {a.ensemble}, dynamics {a.dynamics}, "
+    lines = [f"device: {jax.devices()[0].device_kind}; {what}; E = {a.ensemble}, "
+             f"dynamics {a.dynamics}, "
              f"dt {spec.dt} s ({spec.periods * spec.substeps} RK4 steps)",
              f"median wall time per call: {1e3 * statistics.median(times):.3f} ms",
              f"device operations per call: {sum(count.values()):.0f} "

@@ -6,9 +6,9 @@ import jax
 import numpy as np
 import pytest
 
-from empc_mj.dynamics import jit
 from empc_mj.forecast import ForecastSpec, make_forecast
 from empc_mj.model import DEFAULT_MODEL, analyse
+from empc_mj.runtime import jit
 
 
 @pytest.fixture(scope="session")

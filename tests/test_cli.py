@@ -83,6 +83,39 @@ def bad_models(tmp_path_factory):
     return d
 
 
+def test_bench_prints_rows_beside_native_mujoco(capsys):
+    """``empc-mj bench forecast --json`` on a one-step horizon: one row per E with positive
+    times, ratios taken against native MuJoCo in the same run, and the forecast's horizon error
+    against the plant (a 0.25 s RK4 step: well below 1e-4). ``--xla-defaults`` applies to the
+    run only."""
+    from empc_mj import runtime
+    assert main(["bench", "forecast", "-E", "4", "8", "--horizon", "0.25", "--forecast-dt", "0.25",
+                 "--repeats", "1", "--xla-defaults", "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["ensemble"] for r in rows] == [4, 8]
+    for r in rows:
+        assert r["steps"] == 1 and r["xla_defaults"] and r["dynamics"] == "lean"
+        assert min(r["project_s"], r["forecast_s"], r["native_s"]) > 0
+        assert r["ratio"] == pytest.approx(r["project_s"] / r["native_s"])
+        assert r["forecast_ratio"] == pytest.approx(r["forecast_s"] / r["native_s"])
+        assert 0 < r["horizon_pos_err_m"] <= r["horizon_state_err"] < 1e-4
+    assert runtime.XLA_CPU_TUNING and runtime.cpu_compiler_options()
+
+
+def test_single_threaded_blas_limits_and_restores():
+    """Inside ``single_threaded_blas`` every BLAS library threadpoolctl sees runs on one thread;
+    on leaving, the previous thread counts return."""
+    from threadpoolctl import threadpool_info
+
+    from empc_mj.runtime import single_threaded_blas
+    blas = lambda: [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]  # noqa: E731
+    before = blas()
+    assert before, "no BLAS library found"
+    with single_threaded_blas():
+        assert set(blas()) == {1}
+    assert blas() == before
+
+
 @pytest.mark.parametrize("args, needle", [
     (["run", "hover-upside-down"], "unknown scenario"),
     (["run", "climb", "--ensemble", "1"], "ensemble must be an integer >= 2"),
@@ -101,6 +134,7 @@ def bad_models(tmp_path_factory):
     (["bench", "forecast", "--ensemble", "1"], "ensemble sizes must be >= 2"),
     (["bench", "forecast", "--forecast-dt", "0"], "forecast dt must be > 0"),
     (["bench", "forecast", "--unroll", "0", "--repeats", "0"], "repeats must be >= 1, got 0; unroll"),
+    (["bench", "forecast", "--threads", "0"], "threads must be >= 1, got 0"),
 ])
 def test_bad_input_one_line_exit_2(args, needle, bad_models, capsys, tmp_path):
     args = [a.replace("{bad}", str(bad_models)) for a in args]

@@ -257,7 +257,7 @@ def test_forecast_fast_paths_give_the_reference_result(vehicle, case, rk4_foreca
     """The default forecast (lean dynamics, tuned XLA CPU options) against (a) ``mjx.forward``
     as its dynamics, (b) XLA's default CPU options and (c) the loop unrolled two periods at a
     time: every per-period state within 1e-5 relative (float32 round-off, ~1e-6)."""
-    import empc_mj.dynamics as D
+    import empc_mj.runtime as D
     ref = np.asarray(rk4_forecast[0.125](case["qpos"], case["qvel"], case["U"]))
     args = (case["qpos"], case["qvel"], case["U"])
     spec = ForecastSpec(0.25, 4, 0.125, dynamics="forward")

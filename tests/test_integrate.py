@@ -114,10 +114,10 @@ def _random_data(m, seed):
 @pytest.mark.parametrize("path", MODELS + ["free-ball-hinge"], ids=lambda p: getattr(p, "stem", p))
 def test_smooth_qacc_matches_mjx_forward(path):
     """``smooth_qacc`` (MJX's smooth pipeline + unrolled solve) against ``mjx.forward``'s qacc,
-    both float32, on shipped models (site rotors, one-site thrust and moments, fluid drag) and on a free/hinge/ball chain with joint damping (passive
-    forces), at 4 random states and commands with random applied forces (qfrc_applied,
-    xfrc_applied): within 1e-5 relative to max |qacc| (measured ~1e-7). ``applied=False`` is
-    checked on the same states without applied forces."""
+    both float32, on shipped models (site rotors, one-site thrust and moments, fluid drag) and on
+    a free/hinge/ball chain with joint damping (passive forces), at 4 random states and commands
+    with random applied forces (qfrc_applied, xfrc_applied): within 1e-5 relative to max |qacc|
+    (measured ~1e-7). ``applied=False`` is checked on the same states without applied forces."""
     m = (mujoco.MjModel.from_xml_string(XML) if path == "free-ball-hinge"
          else mujoco.MjModel.from_xml_path(str(path)))
     if m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST:

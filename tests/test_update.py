@@ -216,5 +216,6 @@ def test_weakest_singular_from_the_gram_matrix_in_float32():
     assert ref[0] > 500 and ref[3] < 200
     with jax.enable_x64(False):
         for k in (1, 2, 3, 4):
-            got = float(weakest_singular(jnp.asarray(Z, jnp.float32), jnp.asarray(rho, jnp.float32), k))
+            Z32, rho32 = jnp.asarray(Z, jnp.float32), jnp.asarray(rho, jnp.float32)
+            got = float(weakest_singular(Z32, rho32, k))
             assert got == pytest.approx(ref[k - 1], rel=1e-3)

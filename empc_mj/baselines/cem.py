@@ -43,8 +43,7 @@ import jax
 import jax.numpy as jnp
 
 from ..errors import UserError
-from ..sampling import SpreadRule
-from .common import (Option, SamplingController, cycle_info, fraction, next_state,
+from .common import (SamplerParams, Option, SamplingController, cycle_info, fraction, next_state,
                      noise_scale_option, objective, parse_options, positive_int,
                      positive_number, spread_from_config)
 
@@ -57,14 +56,10 @@ OPTIONS = {
 
 
 @dataclass(frozen=True)
-class CEMParams:
-    ensemble: int = 100
-    rho: tuple[float, ...] = (1e-3,) * 12
-    spread: SpreadRule = SpreadRule()
+class CEMParams(SamplerParams):
     iterations: int = 2
     elite_fraction: float = 0.1
     std_min: float = 0.1
-    noise_scale: float = 1.0
 
     @property
     def sizes(self) -> tuple[int, ...]:

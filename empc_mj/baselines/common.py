@@ -32,10 +32,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..controller import CycleInfo, jit_cycle
-from ..dynamics import jit_key
 from ..errors import UserError
 from ..forecast import ForecastSpec, make_forecast
 from ..model import Vehicle
+from ..runtime import jit_key
 from ..sampling import SpreadRule, sample_prior
 from ..state import ANGLE_MASK, POS, wrap_error
 from ..update import weakest_singular
@@ -125,6 +125,17 @@ def objective(U, Z_hat, goal, rho, center, sigma, P_pinv, angle_mask=ANGLE_MASK)
     eps = (U - center) @ P_pinv.T / sigma                                 # (E, k)
     J = 0.5 * jnp.sum(D * D, axis=1) + 0.5 * jnp.sum(eps * eps, axis=1)
     return jnp.where(jnp.isfinite(J), J, jnp.inf)
+
+
+@dataclass(frozen=True)
+class SamplerParams:
+    """Hyper-parameters every sampling baseline shares (static under jit); each algorithm's
+    own follow in its subclass."""
+
+    ensemble: int = 100                      # E, rollouts per cycle
+    rho: tuple[float, ...] = (1e-3,) * 12    # EMPC's tolerances, the objective's weights
+    spread: SpreadRule = SpreadRule()        # EMPC's prior spread rule
+    noise_scale: float = 1.0                 # sampling spread in units of EMPC's prior sigma
 
 
 def sample_ensemble(key, center, sigma, P, E, lo, hi, nominal: bool, noise_scale: float = 1.0):

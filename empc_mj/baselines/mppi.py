@@ -36,8 +36,7 @@ from dataclasses import dataclass
 
 import jax.numpy as jnp
 
-from ..sampling import SpreadRule
-from .common import (Option, SamplingController, boolean, noise_scale_option,
+from .common import (SamplerParams, Option, SamplingController, boolean, noise_scale_option,
                      optional_positive_number, parse_options, positive_number, single_pass_cycle,
                      spread_from_config)
 
@@ -51,14 +50,10 @@ OPTIONS = {
 
 
 @dataclass(frozen=True)
-class MPPIParams:
-    ensemble: int = 100
-    rho: tuple[float, ...] = (1e-3,) * 12
-    spread: SpreadRule = SpreadRule()
+class MPPIParams(SamplerParams):
     relative_temperature: float = 0.01
     temperature: float | None = None
     include_nominal: bool = False
-    noise_scale: float = 1.0
 
 
 def params_from_config(config) -> MPPIParams:

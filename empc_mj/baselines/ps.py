@@ -26,19 +26,15 @@ from dataclasses import dataclass
 
 import jax.numpy as jnp
 
-from ..sampling import SpreadRule
-from .common import (SamplingController, noise_scale_option, parse_options, single_pass_cycle,
-                     spread_from_config)
+from .common import (SamplerParams, SamplingController, noise_scale_option, parse_options,
+                     single_pass_cycle, spread_from_config)
 
 OPTIONS = {"noise_scale": noise_scale_option()}
 
 
 @dataclass(frozen=True)
-class PSParams:
-    ensemble: int = 100
-    rho: tuple[float, ...] = (1e-3,) * 12
-    spread: SpreadRule = SpreadRule()
-    noise_scale: float = 1.0
+class PSParams(SamplerParams):
+    """Predictive sampling has no hyper-parameters of its own."""
 
 
 def params_from_config(config) -> PSParams:
