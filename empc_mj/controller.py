@@ -18,7 +18,7 @@ from .model import Vehicle
 from .runtime import jit, jit_key
 from .sampling import SpreadRule, sample_prior, select
 from .state import ANGLE_MASK, POS
-from .update import empc_update, weakest_singular
+from .update import empc_update, weakest_singular, whitened_gram
 
 
 @dataclass(frozen=True)
@@ -44,24 +44,39 @@ class CycleInfo(NamedTuple):
     prior_sigma: jax.Array       # () the spread the prior was drawn with
     forecast_pos: jax.Array      # (E, 3) members' positions at the horizon
     forecast_mean: jax.Array     # (12,) ensemble-mean terminal state
-    weakest_singular: jax.Array  # () k-th whitened singular value (k = perturbed directions,
-                                 #    4): the weakest one's spread in units of rho (>> 1 healthy)
+    spread_gram: object = None   # (12, 12) S^T S of the whitened forecast spread (NumPy)
+    weakest_singular: object = None  # float, k-th whitened singular value (k = perturbed
+                                 # directions, 4): the weakest one's spread in units of rho
+                                 # (>> 1 healthy); from spread_gram on the host (jit_cycle)
 
 
 def jit_cycle(cycle, vehicle: Vehicle):
-    """Compile ``cycle(state, qpos, qvel, goal, key)``; returns a function of the same arguments
-    that sends the three host vectors to the device as one array: each host-to-device transfer
-    costs ~0.1 ms on a GPU, as much as a step of the forecast."""
-    nq, nv = vehicle.model.nq, vehicle.model.nv
+    """Compile ``cycle(state, qpos, qvel, goal, key) -> (ctrl, state, info)``, where the cycle
+    fills ``info.spread_gram`` and leaves ``weakest_singular`` unset. Returns a function of the
+    same arguments giving (ctrl (nu,) NumPy, state, info with both as host values).
 
-    def unpacked(state, x, key):
-        return cycle(state, x[:nq], x[nq:nq + nv], x[nq + nv:], key)
+    Each host-device transfer costs ~0.1 ms on a GPU, as much as a step of the forecast, so the
+    three host vectors go in as one array and the command comes back with the Gram matrix as one
+    array; the diagnostic's small eigensolver then runs on the host (``update.weakest_singular``).
+    """
+    nq, nv, nu = vehicle.model.nq, vehicle.model.nv, vehicle.nu
+    k = vehicle.perturbation.shape[1]
 
-    compiled, dtype = jit(unpacked), np.dtype(jnp.result_type(float))
+    def packed(state, x, key):
+        ctrl, new_state, info = cycle(state, x[:nq], x[nq:nq + nv], x[nq + nv:], key)
+        to_host = jnp.concatenate([ctrl, jnp.ravel(info.spread_gram)])   # (nu + O*O,)
+        return to_host, new_state, info._replace(spread_gram=None)
+
+    compiled, dtype = jit(packed), np.dtype(jnp.result_type(float))
 
     def call(state, qpos, qvel, goal, key):
         x = np.concatenate([np.ravel(qpos), np.ravel(qvel), np.ravel(goal)]).astype(dtype)
-        return compiled(state, x, key)
+        to_host, new_state, info = compiled(state, x, key)
+        to_host = np.asarray(to_host, dtype=float)                      # the one transfer back
+        O = int(round(np.sqrt(to_host.size - nu)))
+        gram = to_host[nu:].reshape(O, O)
+        info = info._replace(spread_gram=gram, weakest_singular=weakest_singular(gram, k))
+        return to_host[:nu], new_state, info
     return call
 
 
@@ -109,12 +124,11 @@ class EMPC:
                                   sigma=p.spread.next_sigma(state.sigma, post_std, P))
             info = CycleInfo(posterior_std=post_std, prior_sigma=state.sigma,
                              forecast_pos=Z_hat[:, POS], forecast_mean=Z_hat.mean(axis=0),
-                             weakest_singular=weakest_singular(Z_hat, rho, P.shape[1], mask))
+                             spread_gram=whitened_gram(Z_hat, rho, mask))
             return ctrl, new_state, info
 
         return cycle
 
     def step(self, state: EMPCState, qpos, qvel, goal, key):
         """One control cycle from the plant's qpos/qvel; returns (ctrl (nu,) NumPy, state, info)."""
-        ctrl, state, info = self._cycle(state, qpos, qvel, goal, key)
-        return np.asarray(ctrl, dtype=float), state, info
+        return self._cycle(state, qpos, qvel, goal, key)

@@ -119,13 +119,23 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         raise UserError(f"unknown forecast integrator {spec.integrator!r} (rk4 or mjx)")
 
     def member(qpos, qvel, ctrl):                            # (nq,), (nv,), (nu,)
-        data = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+        data0 = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+        if spec.integrator == "rk4":
+            # Only (qpos, qvel) evolve: carry them alone, so no other field of mjx.Data rides
+            # through the loops (each carried buffer is copied per iteration on a GPU).
+            def substep(i, qv):
+                d = step(i, data0.replace(qpos=qv[0], qvel=qv[1]))
+                return d.qpos, d.qvel
+            carry0, unpack = (qpos, qvel), lambda qv: qv          # noqa: E731
+        else:                                                # mjx.step also advances time, act...
+            substep, carry0, unpack = step, data0, lambda d: (d.qpos, d.qvel)  # noqa: E731
 
-        def period(data, _):
-            data = jax.lax.fori_loop(0, substeps, step, data, unroll=spec.unroll > 1)
-            return data, free_joint_to_state(data.qpos[qa:qa + 7], data.qvel[va:va + 6])
+        def period(carry, _):
+            carry = jax.lax.fori_loop(0, substeps, substep, carry, unroll=spec.unroll > 1)
+            q, v = unpack(carry)
+            return carry, free_joint_to_state(q[qa:qa + 7], v[va:va + 6])
 
-        _, states = jax.lax.scan(period, data, None, length=spec.periods, unroll=spec.unroll)
+        _, states = jax.lax.scan(period, carry0, None, length=spec.periods, unroll=spec.unroll)
         return states                                        # (N, 12)
 
     def forecast(qpos, qvel, U):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .linalg import spd_solve
 
@@ -99,18 +100,24 @@ def whitened_anomalies(Z_hat, rho, angle_mask=None):
     return (dZ - dZ.mean(axis=0)) / rho / jnp.sqrt(Z_hat.shape[0] - 1.0)
 
 
-def weakest_singular(Z_hat, rho, k, angle_mask=None):
-    """The k-th largest singular value of ``whitened_anomalies`` (k = the perturbed directions):
-    the gain-health diagnostic of each cycle.
-
-    From the eigenvalues of the small Gram matrix S^T S (O, O) rather than a tall (E, O) SVD:
-    on a GPU the SVD's library calls cost about as much as the rest of the update. Float32
-    round-off in an eigenvalue is ~1e-7 of the largest, so values near 1 (where the gain
-    sigma^2 / (sigma^2 + 1) halves) are resolved to ~1 % while sigma_max <~ 1e3.
-    """
+def whitened_gram(Z_hat, rho, angle_mask=None):
+    """S^T S (O, O) of ``whitened_anomalies``: its eigenvalues are the squared whitened singular
+    values, the cycle's gain-health diagnostic (``weakest_singular`` reads it on the host)."""
     S = whitened_anomalies(Z_hat, rho, angle_mask)                 # (E, O)
-    lam = jnp.linalg.eigvalsh(S.T @ S)                              # ascending Sigma^2
-    return jnp.sqrt(jnp.maximum(lam[lam.shape[0] - min(k, lam.shape[0])], 0.0))
+    return S.T @ S                                                  # (O, O)
+
+
+def weakest_singular(gram, k) -> float:
+    """The k-th largest whitened singular value (k = the perturbed directions) from
+    ``whitened_gram``, in NumPy on the host.
+
+    On the host because a 12 x 12 eigensolver inside the compiled cycle is a cuSOLVER call that
+    costs ~0.6 ms on an H100 (a third of the cycle), against ~10 us in LAPACK here. Float32
+    round-off in the device's Gram matrix is ~1e-7 of its largest eigenvalue, so values near 1
+    (where the gain sigma^2 / (sigma^2 + 1) halves) are resolved to ~1 % while sigma_max <~ 1e3.
+    """
+    lam = np.linalg.eigvalsh(np.asarray(gram, dtype=np.float64))   # ascending Sigma^2
+    return float(np.sqrt(max(lam[lam.shape[0] - min(k, lam.shape[0])], 0.0)))
 
 
 def _wrapped(d, angle_mask):

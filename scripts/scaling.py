@@ -1,7 +1,8 @@
 """Scaling curves of the EMPC cycle: time vs ensemble size and vs horizon, beside native
 ``mujoco.rollout`` on the same rollouts, written as JSON rows and a plot.
 
-    python scripts/scaling.py --out docs/scaling-cpu [--ensembles 16 64 ...] [--horizons 0.5 1 2 4]
+    python scripts/scaling.py --out docs/bench/scaling-cpu [--ensembles 16 64 ...]
+        [--horizons 0.5 1 2 4] [--update-method svd|gram] [--forecast-dt 0.125]
 
 Each point is ``empc_mj.bench.bench_forecast`` (median over repeats after warm-up).
 """
@@ -24,17 +25,17 @@ def main(argv=None) -> int:
     p.add_argument("--horizons", type=float, nargs="+", default=[0.5, 1.0, 2.0, 4.0])
     p.add_argument("--horizon-ensemble", type=int, default=1024)
     p.add_argument("--repeats", type=int, default=10)
-    p.add_argument("--update-method", default="svd")
+    p.add_argument("--update-method", default="svd", choices=["svd", "gram"])
+    p.add_argument("--forecast-dt", type=float, default=0.125, help="forecast RK4 step, s")
     a = p.parse_args(argv)
+    kw = dict(repeats=a.repeats, update_method=a.update_method, forecast_dt=a.forecast_dt)
     rows = []
     for E in a.ensembles:
-        rows += [dict(r, sweep="ensemble") for r in bench_forecast(
-            ensembles=[E], repeats=a.repeats, update_method=a.update_method)]
+        rows += [dict(r, sweep="ensemble") for r in bench_forecast(ensembles=[E], **kw)]
         print(json.dumps(rows[-1]), flush=True)
     for h in a.horizons:
         rows += [dict(r, sweep="horizon") for r in bench_forecast(
-            ensembles=[a.horizon_ensemble], horizon=h, repeats=a.repeats,
-            update_method=a.update_method)]
+            ensembles=[a.horizon_ensemble], horizon=h, **kw)]
         print(json.dumps(rows[-1]), flush=True)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -54,7 +55,8 @@ def main(argv=None) -> int:
         ax.set_title("vs E (1 s horizon)" if sweep == "ensemble"
                      else f"vs horizon (E = {a.horizon_ensemble})")
         ax.legend(fontsize=8)
-    fig.suptitle(f"EMPC cycle scaling — {rows[0]['machine']}", fontsize=9)
+    fig.suptitle(f"EMPC cycle scaling — {rows[0]['machine']}; update {a.update_method}, "
+                 f"RK4 step {a.forecast_dt} s", fontsize=9)
     fig.savefig(out.with_suffix(".png"))
     print(out.with_suffix(".png"))
     return 0

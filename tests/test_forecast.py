@@ -217,6 +217,13 @@ def test_empc_cycle_compiles_once(vehicle):
         ctrl, st, info = ctl.step(st, qpos, qvel, goal, jax.random.key(i))
         assert ctrl.shape == (4,) and np.all(np.isfinite(ctrl))
         assert np.all(ctrl >= vehicle.ctrl_lo) and np.all(ctrl <= vehicle.ctrl_hi)
+        # The diagnostic comes back as host values: the Gram matrix and its 4th singular value.
+        G = info.spread_gram
+        assert isinstance(G, np.ndarray) and G.shape == (12, 12)
+        np.testing.assert_allclose(G, G.T, rtol=1e-5, atol=1e-6 * np.abs(G).max())
+        sv = np.sqrt(np.clip(np.linalg.eigvalsh(G), 0, None))[::-1]
+        assert isinstance(info.weakest_singular, float)
+        assert info.weakest_singular == pytest.approx(sv[3], rel=1e-9) and sv[3] > 1.0
     assert C.TRACE_COUNT["cycle"] - before <= 1
     after = C.TRACE_COUNT["cycle"]
     twin = C.EMPC(analyse(vehicle.path), spec, params)   # new Vehicle object

@@ -201,11 +201,11 @@ def test_angle_wrapping_across_pi(straddle):
 
 
 def test_weakest_singular_from_the_gram_matrix_in_float32():
-    """The cycle's diagnostic (eigenvalues of S^T S, float32) against NumPy's float64 SVD of S
-    for forecast-like spreads: whitened singular values from 1e3 down to ~0.5 (a poorly resolved
+    """The cycle's diagnostic (S^T S formed in float32 on the device, its eigenvalues taken on
+    the host) against NumPy's float64 SVD of S for forecast-like spreads: whitened singular values from 1e3 down to ~0.5 (a poorly resolved
     direction). The k-th value within 1e-3 relative for k = 1..4 (float32: ~1e-7 * s_max^2 / s_k^2
     relative)."""
-    from empc_mj.update import weakest_singular, whitened_anomalies
+    from empc_mj.update import weakest_singular, whitened_anomalies, whitened_gram
     rng = np.random.default_rng(4)
     E, O = 100, 12
     rho = np.full(O, 1e-3)
@@ -217,5 +217,7 @@ def test_weakest_singular_from_the_gram_matrix_in_float32():
     with jax.enable_x64(False):
         for k in (1, 2, 3, 4):
             Z32, rho32 = jnp.asarray(Z, jnp.float32), jnp.asarray(rho, jnp.float32)
-            got = float(weakest_singular(Z32, rho32, k))
+            gram = whitened_gram(Z32, rho32)
+            assert gram.dtype == jnp.float32 and gram.shape == (O, O)
+            got = weakest_singular(gram, k)
             assert got == pytest.approx(ref[k - 1], rel=1e-3)

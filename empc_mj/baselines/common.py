@@ -38,7 +38,7 @@ from ..model import Vehicle
 from ..runtime import jit_key
 from ..sampling import SpreadRule, sample_prior
 from ..state import ANGLE_MASK, POS, wrap_error
-from ..update import weakest_singular
+from ..update import whitened_gram
 
 _CACHE: dict = {}
 TRACE_COUNT: dict = {}   # controller name -> times its cycle was traced (tests: no recompile)
@@ -204,8 +204,7 @@ class SamplingController:
 
     def step(self, state: BaselineState, qpos, qvel, goal, key):
         """One control cycle from the plant's qpos/qvel; returns (ctrl (nu,) NumPy, state, info)."""
-        ctrl, state, info = self._cycle(state, qpos, qvel, goal, key)
-        return np.asarray(ctrl, dtype=float), state, info
+        return self._cycle(state, qpos, qvel, goal, key)
 
 
 def next_state(spread: SpreadRule, state: BaselineState, ctrl, post_std, P) -> BaselineState:
@@ -213,13 +212,13 @@ def next_state(spread: SpreadRule, state: BaselineState, ctrl, post_std, P) -> B
     return BaselineState(center=ctrl, sigma=spread.next_sigma(state.sigma, post_std, P))
 
 
-def cycle_info(post_std, sigma, Z_hat, Z_prior, rho, k) -> CycleInfo:
+def cycle_info(post_std, sigma, Z_hat, Z_prior, rho) -> CycleInfo:
     """``CycleInfo`` for a baseline: forecast positions/mean over the rollouts ``Z_hat`` (E, 12),
-    the gain-health singular value from the prior-drawn ensemble ``Z_prior``."""
+    the gain-health Gram matrix from the prior-drawn ensemble ``Z_prior`` (``jit_cycle`` turns it
+    into ``weakest_singular`` on the host)."""
     return CycleInfo(posterior_std=post_std, prior_sigma=sigma, forecast_pos=Z_hat[:, POS],
                      forecast_mean=Z_hat.mean(axis=0),
-                     weakest_singular=weakest_singular(Z_prior, rho, k,
-                                                       jnp.asarray(ANGLE_MASK)))
+                     spread_gram=whitened_gram(Z_prior, rho, jnp.asarray(ANGLE_MASK)))
 
 
 def spread_from_config(config) -> SpreadRule:
@@ -238,7 +237,7 @@ def single_pass_cycle(params, sh, choose, nominal: bool):
         goal = jnp.asarray(goal, U.dtype)
         J = objective(U, Z_hat, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
         ctrl, post_std = choose(U, J)
-        info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, sh.P.shape[1])
+        info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho)
         return ctrl, next_state(params.spread, state, ctrl, post_std, sh.P), info
 
     return cycle
