@@ -27,26 +27,48 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--update-method", default="svd", choices=["svd", "gram"])
     p.add_argument("--forecast-dt", type=float, default=0.125, help="forecast RK4 step, s")
+    p.add_argument("--replot", action="store_true", help="plot PREFIX.jsonl without measuring")
     a = p.parse_args(argv)
-    kw = dict(repeats=a.repeats, update_method=a.update_method, forecast_dt=a.forecast_dt)
-    rows = []
-    for E in a.ensembles:
-        rows += [dict(r, sweep="ensemble") for r in bench_forecast(ensembles=[E], **kw)]
-        print(json.dumps(rows[-1]), flush=True)
-    for h in a.horizons:
-        rows += [dict(r, sweep="horizon") for r in bench_forecast(
-            ensembles=[a.horizon_ensemble], horizon=h, **kw)]
-        print(json.dumps(rows[-1]), flush=True)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    if a.replot:
+        rows = [json.loads(line) for line in out.with_suffix(".jsonl").read_text().splitlines()]
+    else:
+        rows = measure(a, out.with_suffix(".jsonl"))
+    plot(rows, out.with_suffix(".png"), a)
+    print(out.with_suffix(".png"))
+    return 0
 
+
+def measure(a, path: Path) -> list[dict]:
+    """Each point as it is measured, appended to ``path`` (a cut-short run keeps its rows)."""
+    kw = dict(repeats=a.repeats, update_method=a.update_method, forecast_dt=a.forecast_dt)
+    rows = []
+    with path.open("w") as f:
+        def add(row):
+            rows.append(row)
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+            print(json.dumps(row), flush=True)
+        for E in a.ensembles:
+            add(dict(bench_forecast(ensembles=[E], **kw)[0], sweep="ensemble"))
+        for h in a.horizons:
+            same = [r for r in rows if r["ensemble"] == a.horizon_ensemble and r["horizon_s"] == h]
+            add(dict(same[0] if same else bench_forecast(
+                ensembles=[a.horizon_ensemble], horizon=h, **kw)[0], sweep="horizon"))
+    return rows
+
+
+def plot(rows: list[dict], path: Path, a) -> None:
     fig = Figure(figsize=(10, 4), dpi=100, layout="constrained")
     for ax, sweep, key, label in ((fig.add_subplot(1, 2, 1), "ensemble", "ensemble", "ensemble size E"),
                                   (fig.add_subplot(1, 2, 2), "horizon", "horizon_s", "horizon [s]")):
         pts = [r for r in rows if r["sweep"] == sweep]
+        if not pts:                                    # a run cut short before this sweep
+            continue
         x = [r[key] for r in pts]
         ax.loglog(x, [1e3 * r["project_s"] for r in pts], "o-", label="EMPC cycle (MJX)")
+        ax.loglog(x, [1e3 * r["forecast_s"] for r in pts], "^:", label="MJX forecast alone")
         ax.loglog(x, [1e3 * r["native_s"] for r in pts], "s--",
                   label=f"native mujoco.rollout ({pts[0]['native_threads']} threads)")
         ax.set_xlabel(label)
@@ -55,11 +77,10 @@ def main(argv=None) -> int:
         ax.set_title("vs E (1 s horizon)" if sweep == "ensemble"
                      else f"vs horizon (E = {a.horizon_ensemble})")
         ax.legend(fontsize=8)
-    fig.suptitle(f"EMPC cycle scaling — {rows[0]['machine']}; update {a.update_method}, "
-                 f"RK4 step {a.forecast_dt} s", fontsize=9)
-    fig.savefig(out.with_suffix(".png"))
-    print(out.with_suffix(".png"))
-    return 0
+    r0 = rows[0]
+    fig.suptitle(f"EMPC cycle scaling — {r0['machine']}; update {r0['update_method']}, "
+                 f"RK4 step {r0['forecast_dt_s']} s", fontsize=9)
+    fig.savefig(path)
 
 
 if __name__ == "__main__":
