@@ -78,6 +78,10 @@ class RunConfig:
             bad(f"rho must be {NSTATE} positive tolerances, got {list(self.rho)}")
         if self.cycles < 1:
             bad(f"duration {self.duration} s is shorter than one control period")
+        from .controller import MAX_CYCLE_INDEX
+        if self.cycles > MAX_CYCLE_INDEX:
+            bad(f"duration {self.duration} s is {self.cycles} control cycles; at most "
+                f"{MAX_CYCLE_INDEX} (the cycle index travels exactly in float32)")
         if len(self.initial_state) != NSTATE:
             bad(f"initial_state must have {NSTATE} entries")
         if not self.waypoints or any(len(w) != NSTATE for w in self.waypoints):

@@ -40,43 +40,59 @@ class EMPCState(NamedTuple):
 
 
 class CycleInfo(NamedTuple):
-    posterior_std: jax.Array     # (nu,) spread of the posterior ensemble
-    prior_sigma: jax.Array       # () the spread the prior was drawn with
-    forecast_pos: jax.Array      # (E, 3) members' positions at the horizon
-    forecast_mean: jax.Array     # (12,) ensemble-mean terminal state
+    posterior_std: object        # (nu,) spread of the posterior ensemble (NumPy, from jit_cycle)
+    prior_sigma: object          # () the spread the prior was drawn with (NumPy, from jit_cycle)
+    forecast_pos: jax.Array      # (E, 3) members' positions at the horizon (left on the device)
+    forecast_mean: jax.Array     # (12,) ensemble-mean terminal state (left on the device)
     spread_gram: object = None   # (12, 12) S^T S of the whitened forecast spread (NumPy)
     weakest_singular: object = None  # float, k-th whitened singular value (k = perturbed
                                  # directions, 4): the weakest one's spread in units of rho
                                  # (>> 1 healthy); from spread_gram on the host (jit_cycle)
 
 
+MAX_CYCLE_INDEX = 2 ** 24   # the index travels in the float32 input vector: exact below this
+
+
 def jit_cycle(cycle, vehicle: Vehicle):
     """Compile ``cycle(state, qpos, qvel, goal, key) -> (ctrl, state, info)``, where the cycle
-    fills ``info.spread_gram`` and leaves ``weakest_singular`` unset. Returns a function of the
-    same arguments giving (ctrl (nu,) NumPy, state, info with both as host values).
+    fills ``info.spread_gram`` and leaves ``weakest_singular`` unset. Returns
+    ``call(state, qpos, qvel, goal, key, index=0) -> (ctrl (nu,), state, info)``: the cycle runs
+    with ``jax.random.fold_in(key, index)`` (folded on the device), and ``ctrl`` and what the
+    closed loop reads of ``info`` every cycle (posterior_std, prior_sigma, spread_gram,
+    weakest_singular) come back as NumPy values.
 
-    Each host-device transfer costs ~0.1 ms on a GPU, as much as a step of the forecast, so the
-    three host vectors go in as one array and the command comes back with the Gram matrix as one
-    array; the diagnostic's small eigensolver then runs on the host (``update.weakest_singular``).
+    Each host-device transfer costs ~0.1 ms on a GPU, as much as a step of the forecast, and an
+    eager ``fold_in`` ~0.2 ms on the CPU, so the three host vectors and the cycle index go in as
+    one array, and the command, the posterior spread, the prior spread and the Gram matrix come
+    back as one array; the diagnostic's small eigensolver then runs on the host
+    (``update.weakest_singular``). The forecast's positions stay on the device until a recorder
+    asks for them.
     """
     nq, nv, nu = vehicle.model.nq, vehicle.model.nv, vehicle.nu
     k = vehicle.perturbation.shape[1]
 
     def packed(state, x, key):
-        ctrl, new_state, info = cycle(state, x[:nq], x[nq:nq + nv], x[nq + nv:], key)
-        to_host = jnp.concatenate([ctrl, jnp.ravel(info.spread_gram)])   # (nu + O*O,)
-        return to_host, new_state, info._replace(spread_gram=None)
+        key = jax.random.fold_in(key, x[-1].astype(jnp.uint32))
+        ctrl, new_state, info = cycle(state, x[:nq], x[nq:nq + nv], x[nq + nv:-1], key)
+        to_host = jnp.concatenate([ctrl, info.posterior_std, jnp.ravel(info.prior_sigma),
+                                   jnp.ravel(info.spread_gram)])   # (nu + nu + 1 + O*O,)
+        return to_host, new_state, info._replace(posterior_std=None, prior_sigma=None,
+                                                 spread_gram=None)
 
     compiled, dtype = jit(packed), np.dtype(jnp.result_type(float))
 
-    def call(state, qpos, qvel, goal, key):
-        x = np.concatenate([np.ravel(qpos), np.ravel(qvel), np.ravel(goal)]).astype(dtype)
+    def call(state, qpos, qvel, goal, key, index: int = 0):
+        if not 0 <= index < MAX_CYCLE_INDEX:
+            raise ValueError(f"cycle index must be in [0, {MAX_CYCLE_INDEX}), got {index}")
+        x = np.concatenate([np.ravel(qpos), np.ravel(qvel), np.ravel(goal), [index]]).astype(dtype)
         to_host, new_state, info = compiled(state, x, key)
         to_host = np.asarray(to_host, dtype=float)                      # the one transfer back
-        O = int(round(np.sqrt(to_host.size - nu)))
-        gram = to_host[nu:].reshape(O, O)
-        info = info._replace(spread_gram=gram, weakest_singular=weakest_singular(gram, k))
-        return to_host[:nu], new_state, info
+        ctrl, post_std, prior_sigma = to_host[:nu], to_host[nu:2 * nu], to_host[2 * nu]
+        O = int(round(np.sqrt(to_host.size - 2 * nu - 1)))
+        gram = to_host[2 * nu + 1:].reshape(O, O)
+        info = info._replace(posterior_std=post_std, prior_sigma=prior_sigma, spread_gram=gram,
+                             weakest_singular=weakest_singular(gram, k))
+        return ctrl, new_state, info
     return call
 
 
@@ -129,6 +145,7 @@ class EMPC:
 
         return cycle
 
-    def step(self, state: EMPCState, qpos, qvel, goal, key):
-        """One control cycle from the plant's qpos/qvel; returns (ctrl (nu,) NumPy, state, info)."""
-        return self._cycle(state, qpos, qvel, goal, key)
+    def step(self, state: EMPCState, qpos, qvel, goal, key, index: int = 0):
+        """One control cycle from the plant's qpos/qvel with ``fold_in(key, index)``; returns
+        (ctrl (nu,) NumPy, state, info) (``jit_cycle``)."""
+        return self._cycle(state, qpos, qvel, goal, key, index)

@@ -83,12 +83,12 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
             schedule.update(x)
             goal = schedule.goal.copy()
             ctrl, cstate, info = controller.step(cstate, plant.qpos, plant.qvel, goal,
-                                                 jax.random.fold_in(base_key, k))
+                                                 base_key, k)     # fold_in(base_key, k) inside
             if not np.all(np.isfinite(ctrl)):
                 status, message = "diverged", f"non-finite command at t = {t:.3f} s"
                 break
             for name, value in (("t", t), ("state", x), ("ctrl", ctrl),
-                                ("ctrl_std", np.asarray(info.posterior_std, float)),
+                                ("ctrl_std", info.posterior_std),
                                 ("goal", goal), ("prior_sigma", float(info.prior_sigma)),
                                 ("weakest_singular", float(info.weakest_singular)),
                                 ("waypoint_index", schedule.index)):

@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 
 from matplotlib.figure import Figure
+from matplotlib.ticker import LogLocator, NullFormatter, StrMethodFormatter
 
 from empc_mj.bench import bench_forecast
 
@@ -63,7 +64,7 @@ def plot(rows: list[dict], path: Path, a) -> None:
     fig = Figure(figsize=(10, 4), dpi=100, layout="constrained")
     for ax, sweep, key, label in ((fig.add_subplot(1, 2, 1), "ensemble", "ensemble", "ensemble size E"),
                                   (fig.add_subplot(1, 2, 2), "horizon", "horizon_s", "horizon [s]")):
-        pts = [r for r in rows if r["sweep"] == sweep]
+        pts = sorted((r for r in rows if r["sweep"] == sweep), key=lambda r: r[key])
         if not pts:                                    # a run cut short before this sweep
             continue
         x = [r[key] for r in pts]
@@ -71,6 +72,11 @@ def plot(rows: list[dict], path: Path, a) -> None:
         ax.loglog(x, [1e3 * r["forecast_s"] for r in pts], "^:", label="MJX forecast alone")
         ax.loglog(x, [1e3 * r["native_s"] for r in pts], "s--",
                   label=f"native mujoco.rollout ({pts[0]['native_threads']} threads)")
+        ax.set_xticks(x)                                  # ticks at the measured points
+        ax.yaxis.set_major_locator(LogLocator(subs=(1, 2, 5)))
+        for axis in (ax.xaxis, ax.yaxis):                 # 0.5, 2, 1000 rather than 5x10^-1
+            axis.set_major_formatter(StrMethodFormatter("{x:g}"))
+            axis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(label)
         ax.set_ylabel("time per cycle [ms]")
         ax.grid(True, which="both", alpha=0.3)

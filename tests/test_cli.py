@@ -121,6 +121,7 @@ def test_single_threaded_blas_limits_and_restores():
     (["run", "climb", "--ensemble", "1"], "ensemble must be an integer >= 2"),
     (["run", "climb", "--duration", "0"], "duration must be a positive number"),
     (["run", "climb", "--duration", "-5"], "duration must be a positive number"),
+    (["run", "climb", "--duration", "1e7"], "at most 16777216"),
     (["run", "climb", "--set", "rho=[0.001,0.001,0,0.001,0.001,0.001,0.001,0.001,0.001,0.001,0.001,0.001]"],
      "rho must be 12 positive tolerances"),
     (["run", "climb", "--set", "rho=-1"], "rho has the wrong type"),

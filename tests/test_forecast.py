@@ -232,6 +232,29 @@ def test_empc_cycle_compiles_once(vehicle):
     assert C.TRACE_COUNT["cycle"] == after
 
 
+def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
+    """``step(..., key, index)`` runs the pure cycle with ``fold_in(key, index)`` (folded on the
+    device) and returns the command and what the closed loop logs as NumPy values, equal to the
+    pure cycle's own outputs."""
+    params = C.EMPCParams(ensemble=16)
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
+    ctl = C.EMPC(vehicle, spec, params)
+    qpos, qvel = state_to_free_joint(X0)
+    goal = np.zeros(12)
+    goal[:3] = X0[:3] + 1.0
+    st, key = ctl.init(), jax.random.key(11)
+    ctrl, _, info = ctl.step(st, qpos, qvel, goal, key, 7)
+    ref_ctrl, _, ref = jax.jit(ctl._build_cycle())(st, qpos, qvel, goal, jax.random.fold_in(key, 7))
+    np.testing.assert_allclose(ctrl, ref_ctrl, atol=1e-6)
+    assert isinstance(info.posterior_std, np.ndarray) and info.posterior_std.shape == (4,)
+    # A spread of ~1e-3 N among ~5 N commands: float32 resolves it to ~5e-7 N.
+    np.testing.assert_allclose(info.posterior_std, ref.posterior_std, atol=2e-6)
+    assert info.prior_sigma == pytest.approx(float(st.sigma), rel=1e-6)
+    assert not np.allclose(ctl.step(st, qpos, qvel, goal, key, 8)[0], ctrl, atol=1e-9)
+    with pytest.raises(ValueError, match="cycle index"):
+        ctl.step(st, qpos, qvel, goal, key, C.MAX_CYCLE_INDEX)
+
+
 def test_gram_update_path_gives_the_same_command(vehicle):
     """One EMPC cycle (float32, E = 16, from a tilted moving state toward a goal 1 m away) with
     the Gram fast path and with the SVD: commands within 1e-4 N of each other (float32 on the

@@ -202,9 +202,10 @@ class SamplingController:
         return BaselineState(center=jnp.asarray(self.vehicle.trim, dtype),
                              sigma=jnp.asarray(self.params.spread.sigma0, dtype))
 
-    def step(self, state: BaselineState, qpos, qvel, goal, key):
-        """One control cycle from the plant's qpos/qvel; returns (ctrl (nu,) NumPy, state, info)."""
-        return self._cycle(state, qpos, qvel, goal, key)
+    def step(self, state: BaselineState, qpos, qvel, goal, key, index: int = 0):
+        """One control cycle from the plant's qpos/qvel with ``fold_in(key, index)``; returns
+        (ctrl (nu,) NumPy, state, info) (``controller.jit_cycle``)."""
+        return self._cycle(state, qpos, qvel, goal, key, index)
 
 
 def next_state(spread: SpreadRule, state: BaselineState, ctrl, post_std, P) -> BaselineState:
