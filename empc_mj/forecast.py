@@ -35,6 +35,12 @@ from .state import free_joint_to_state
 
 
 CPU_BATCH = 2048   # members per vmapped batch on the CPU backend (see ``forecast``)
+# From this many members on, the CPU forecast loops over the RK4 stages (``rk4_step``'s
+# ``loop_stages``): a cold compile of Experiment 1's cycle 9.9 -> 6.6 s at no cost to the run
+# (E = 100: the same; E = 1024: ~15 % faster). Below it the loop's per-iteration cost shows
+# (E = 16: forecast 1.8 -> 2.3 ms). A GPU keeps the unrolled stages (fewer loop iterations,
+# where each is a round of launches; the loop was not measured there).
+STAGE_LOOP_MIN_E = 100
 
 
 @dataclass(frozen=True)
@@ -112,23 +118,24 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
     if spec.integrator == "rk4":
         qacc = make_qacc(mx, unroll=spec.dynamics == "lean", applied=False)  # no applied forces
         layout, dt = JointLayout(model), spec.dt
-        step = lambda _, d: rk4_step(qacc, layout, d, dt)      # noqa: E731
+        step = lambda _, d, loop: rk4_step(qacc, layout, d, dt, loop)  # noqa: E731
     elif spec.integrator == "mjx":
-        step = lambda _, d: mjx.step(mx, d)                     # noqa: E731
+        step = lambda _, d, loop: mjx.step(mx, d)               # noqa: E731
     else:
         raise UserError(f"unknown forecast integrator {spec.integrator!r} (rk4 or mjx)")
 
-    def member(qpos, qvel, ctrl):                            # (nq,), (nv,), (nu,)
+    def member(qpos, qvel, ctrl, loop):                      # (nq,), (nv,), (nu,)
         data0 = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
         if spec.integrator == "rk4":
             # Only (qpos, qvel) evolve: carry them alone, so no other field of mjx.Data rides
             # through the loops (each carried buffer is copied per iteration on a GPU).
             def substep(i, qv):
-                d = step(i, data0.replace(qpos=qv[0], qvel=qv[1]))
+                d = step(i, data0.replace(qpos=qv[0], qvel=qv[1]), loop)
                 return d.qpos, d.qvel
             carry0, unpack = (qpos, qvel), lambda qv: qv          # noqa: E731
         else:                                                # mjx.step also advances time, act...
-            substep, carry0, unpack = step, data0, lambda d: (d.qpos, d.qvel)  # noqa: E731
+            substep = lambda i, d: step(i, d, loop)              # noqa: E731
+            carry0, unpack = data0, lambda d: (d.qpos, d.qvel)   # noqa: E731
 
         def period(carry, _):
             carry = jax.lax.fori_loop(0, substeps, substep, carry, unroll=spec.unroll > 1)
@@ -141,8 +148,10 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
     def forecast(qpos, qvel, U):
         dtype = jnp.result_type(float)                       # float32 unless x64 is enabled
         qpos, qvel, U = (jnp.asarray(a, dtype) for a in (qpos, qvel, U))
-        one = lambda u: member(qpos, qvel, u)                # noqa: E731
-        if jax.default_backend() == "cpu" and U.shape[0] > CPU_BATCH:
+        cpu = jax.default_backend() == "cpu"
+        loop = cpu and U.shape[0] >= STAGE_LOOP_MIN_E
+        one = lambda u: member(qpos, qvel, u, loop)          # noqa: E731
+        if cpu and U.shape[0] > CPU_BATCH:
             # XLA's CPU runtime was seen to stall (idle, never returning) on this forecast at
             # E >= ~4000; batches of CPU_BATCH members run fine and no slower per member.
             return jax.lax.map(one, U, batch_size=CPU_BATCH)  # (E, N, 12)

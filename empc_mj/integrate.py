@@ -12,6 +12,7 @@ is ours.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -61,13 +62,34 @@ class JointLayout:
         return jnp.concatenate(parts)
 
 
-def rk4_step(qacc, layout: JointLayout, data, dt: float):
+RK4_NODES = (0.0, 0.5, 0.5, 1.0)           # stage i evaluates at q0 + dt * node_i * k_{i-1}
+RK4_WEIGHTS = (1 / 6, 1 / 3, 1 / 3, 1 / 6)  # the step is dt * sum_i weight_i * k_i
+
+
+def rk4_step(qacc, layout: JointLayout, data, dt: float, loop_stages: bool = False):
     """One classical RK4 step of (qpos, qvel) with the controls in ``data`` held; ``qacc(data)``
-    gives the accelerations (``dynamics.make_qacc``)."""
+    gives the accelerations (``dynamics.make_qacc``).
+
+    ``loop_stages`` runs the four stages as a loop over one traced evaluation of the dynamics
+    instead of four: the same arithmetic (to round-off in the weighted sum), a quarter of the
+    program to trace and compile (the forecast's cold compile on two CPU cores drops by more
+    than half), at the cost of three more loop iterations a step, which a GPU pays for.
+    """
     q0, v0 = data.qpos, data.qvel
 
     def f(q, v):
         return layout.qpos_rate(q, v), qacc(data.replace(qpos=q, qvel=v))
+
+    if loop_stages:
+        nodes, weights = jnp.asarray(RK4_NODES, q0.dtype), jnp.asarray(RK4_WEIGHTS, q0.dtype)
+
+        def stage(i, carry):
+            kq, kv, sq, sv = carry
+            kq, kv = f(q0 + nodes[i] * dt * kq, v0 + nodes[i] * dt * kv)
+            return kq, kv, sq + weights[i] * kq, sv + weights[i] * kv
+        zq, zv = jnp.zeros_like(q0), jnp.zeros_like(v0)
+        _, _, sq, sv = jax.lax.fori_loop(0, 4, stage, (zq, zv, zq, zv))
+        return data.replace(qpos=layout.normalise(q0 + dt * sq), qvel=v0 + dt * sv)
 
     k1q, k1v = f(q0, v0)
     k2q, k2v = f(q0 + 0.5 * dt * k1q, v0 + 0.5 * dt * k1v)

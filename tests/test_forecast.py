@@ -271,6 +271,20 @@ def test_gram_update_path_gives_the_same_command(vehicle):
     np.testing.assert_allclose(out["gram"], out["svd"], atol=1e-4)
 
 
+def test_cpu_stage_loop_forecast_equals_unrolled(vehicle, case, monkeypatch):
+    """From ``STAGE_LOOP_MIN_E`` members on, the CPU forecast loops over the RK4 stages; forced
+    on for E = 8, it equals the unrolled stages to float32 round-off over the 1 s horizon."""
+    import empc_mj.forecast as F
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
+    monkeypatch.setattr(F, "STAGE_LOOP_MIN_E", 10 ** 9)
+    unrolled = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"],
+                                                                case["U"]))
+    monkeypatch.setattr(F, "STAGE_LOOP_MIN_E", 1)
+    looped = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"],
+                                                              case["U"]))
+    np.testing.assert_allclose(looped, unrolled, rtol=1e-5, atol=1e-5)
+
+
 def test_cpu_batched_forecast_equals_vmap(vehicle, case, monkeypatch):
     """Above ``CPU_BATCH`` members the CPU forecast runs in batches (lax.map); with a batch of 3
     for E = 8 (a remainder included) it equals the single vmapped batch to float32 round-off."""

@@ -56,17 +56,18 @@ def test_quat_rate_matches_mujoco_integration():
     np.testing.assert_allclose(np.asarray(quat_rate(q, w)), ref, atol=1e-5)
 
 
-def test_rk4_step_matches_c_rk4_on_free_ball_hinge():
+@pytest.mark.parametrize("loop_stages", [False, True])
+def test_rk4_step_matches_c_rk4_on_free_ball_hinge(loop_stages):
     """40 steps of 10 ms from a spinning, swinging state: qpos and qvel within 1e-5 (relative
-    above unit magnitude) of
-    C MuJoCo's RK4 (both fourth order; float32 round-off ~1e-6)."""
+    above unit magnitude) of C MuJoCo's RK4 (both fourth order; float32 round-off ~1e-6), with
+    the four stages unrolled and as a loop."""
     m = mujoco.MjModel.from_xml_string(XML)
     d = mujoco.MjData(m)
     d.qvel[:] = np.array([0.3, -0.1, 0.2, 0.5, -0.4, 0.8, 1.5, 2.0, -1.0, 0.5])
     d.ctrl[:] = 0.3
     mx = mjx.put_model(m)
     layout = JointLayout(m)
-    step = jax.jit(lambda dd: rk4_step(make_qacc(mx), layout, dd, m.opt.timestep))
+    step = jax.jit(lambda dd: rk4_step(make_qacc(mx), layout, dd, m.opt.timestep, loop_stages))
     dx = mjx.make_data(mx).replace(qpos=d.qpos.astype(np.float32), qvel=d.qvel.astype(np.float32),
                                    ctrl=d.ctrl.astype(np.float32))
     for _ in range(40):
