@@ -35,12 +35,13 @@ from .state import free_joint_to_state
 
 
 CPU_BATCH = 2048   # members per vmapped batch on the CPU backend (see ``forecast``)
-# From this many members on, the CPU forecast loops over the RK4 stages (``rk4_step``'s
+# For ensembles in this range the CPU forecast loops over the RK4 stages (``rk4_step``'s
 # ``loop_stages``): a cold compile of Experiment 1's cycle 9.9 -> 6.6 s at no cost to the run
-# (E = 100: the same; E = 1024: ~15 % faster). Below it the loop's per-iteration cost shows
-# (E = 16: forecast 1.8 -> 2.3 ms). A GPU keeps the unrolled stages (fewer loop iterations,
-# where each is a round of launches; the loop was not measured there).
-STAGE_LOOP_MIN_E = 100
+# (E = 100 and 1024: the same or faster). Outside it the loop's cost shows: its per-iteration
+# overhead below (E = 16: forecast 1.8 -> 2.3 ms), ~8 % in the batched forecast above
+# (E = 4096), where a run of many cycles outweighs a few seconds of compile. A GPU keeps the
+# unrolled stages (fewer loop iterations, each a round of launches; not measured there).
+STAGE_LOOP_MIN_E, STAGE_LOOP_MAX_E = 100, CPU_BATCH
 
 
 @dataclass(frozen=True)
@@ -149,7 +150,7 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         dtype = jnp.result_type(float)                       # float32 unless x64 is enabled
         qpos, qvel, U = (jnp.asarray(a, dtype) for a in (qpos, qvel, U))
         cpu = jax.default_backend() == "cpu"
-        loop = cpu and U.shape[0] >= STAGE_LOOP_MIN_E
+        loop = cpu and STAGE_LOOP_MIN_E <= U.shape[0] <= STAGE_LOOP_MAX_E
         one = lambda u: member(qpos, qvel, u, loop)          # noqa: E731
         if cpu and U.shape[0] > CPU_BATCH:
             # XLA's CPU runtime was seen to stall (idle, never returning) on this forecast at

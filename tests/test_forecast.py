@@ -272,8 +272,9 @@ def test_gram_update_path_gives_the_same_command(vehicle):
 
 
 def test_cpu_stage_loop_forecast_equals_unrolled(vehicle, case, monkeypatch):
-    """From ``STAGE_LOOP_MIN_E`` members on, the CPU forecast loops over the RK4 stages; forced
-    on for E = 8, it equals the unrolled stages to float32 round-off over the 1 s horizon."""
+    """For ``STAGE_LOOP_MIN_E`` to ``STAGE_LOOP_MAX_E`` members the CPU forecast loops over the
+    RK4 stages; forced on for E = 8, it equals the unrolled stages to float32 round-off over
+    the 1 s horizon."""
     import empc_mj.forecast as F
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
     monkeypatch.setattr(F, "STAGE_LOOP_MIN_E", 10 ** 9)
