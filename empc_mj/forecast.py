@@ -119,23 +119,20 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
     if spec.integrator == "rk4":
         qacc = make_qacc(mx, unroll=spec.dynamics == "lean", applied=False)  # no applied forces
         layout, dt = JointLayout(model), spec.dt
-        step = lambda _, d, loop: rk4_step(qacc, layout, d, dt, loop)  # noqa: E731
-    elif spec.integrator == "mjx":
-        step = lambda _, d, loop: mjx.step(mx, d)               # noqa: E731
-    else:
+    elif spec.integrator != "mjx":
         raise UserError(f"unknown forecast integrator {spec.integrator!r} (rk4 or mjx)")
 
-    def member(qpos, qvel, ctrl, loop):                      # (nq,), (nv,), (nu,)
+    def member(qpos, qvel, ctrl, loop):    # (nq,), (nv,), (nu,); loop: rk4_step's loop_stages
         data0 = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
         if spec.integrator == "rk4":
             # Only (qpos, qvel) evolve: carry them alone, so no other field of mjx.Data rides
             # through the loops (each carried buffer is copied per iteration on a GPU).
-            def substep(i, qv):
-                d = step(i, data0.replace(qpos=qv[0], qvel=qv[1]), loop)
+            def substep(_, qv):
+                d = rk4_step(qacc, layout, data0.replace(qpos=qv[0], qvel=qv[1]), dt, loop)
                 return d.qpos, d.qvel
             carry0, unpack = (qpos, qvel), lambda qv: qv          # noqa: E731
         else:                                                # mjx.step also advances time, act...
-            substep = lambda i, d: step(i, d, loop)              # noqa: E731
+            substep = lambda _, d: mjx.step(mx, d)               # noqa: E731
             carry0, unpack = data0, lambda d: (d.qpos, d.qvel)   # noqa: E731
 
         def period(carry, _):

@@ -73,7 +73,8 @@ def rk4_step(qacc, layout: JointLayout, data, dt: float, loop_stages: bool = Fal
     ``loop_stages`` runs the four stages as a loop over one traced evaluation of the dynamics
     instead of four: the same arithmetic (to round-off in the weighted sum), a quarter of the
     program to trace and compile (the forecast's cold compile on two CPU cores drops by more
-    than half), at the cost of three more loop iterations a step, which a GPU pays for.
+    than half), at the cost of three more loop iterations a step; ``forecast`` says where it
+    is used (``STAGE_LOOP_MIN_E``).
     """
     q0, v0 = data.qpos, data.qvel
 

@@ -202,9 +202,9 @@ def test_angle_wrapping_across_pi(straddle):
 
 def test_weakest_singular_from_the_gram_matrix_in_float32():
     """The cycle's diagnostic (S^T S formed in float32 on the device, its eigenvalues taken on
-    the host) against NumPy's float64 SVD of S for forecast-like spreads: whitened singular values from 1e3 down to ~0.5 (a poorly resolved
-    direction). The k-th value within 1e-3 relative for k = 1..4 (float32: ~1e-7 * s_max^2 / s_k^2
-    relative)."""
+    the host) against NumPy's float64 SVD of S for forecast-like spreads: whitened singular
+    values from 1e3 down to ~0.5 (a poorly resolved direction). The k-th value within 1e-3
+    relative for k = 1..4 (float32: ~1e-7 * s_max^2 / s_k^2 relative)."""
     from empc_mj.update import weakest_singular, whitened_anomalies, whitened_gram
     rng = np.random.default_rng(4)
     E, O = 100, 12
