@@ -84,16 +84,17 @@ def forecast_accuracy(vehicle, spec: ForecastSpec, forecast=None, members: int =
 def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
                    forecast_dt=0.125, repeats=20, threads=None, model=None, integrator="rk4",
                    update_method="svd", dynamics_kind="lean", unroll=1,
-                   xla_defaults=False) -> list[dict]:
+                   xla_defaults=False, impl="jax") -> list[dict]:
     """One row per E. The levers of ``empc-mj bench`` are the arguments: the forecast's grid and
-    integrator, its dynamics (``ForecastSpec.dynamics``), loop unrolling, the update's method, and
-    ``xla_defaults`` (XLA's default CPU options instead of ``runtime.cpu_compiler_options``)."""
+    integrator, its dynamics (``ForecastSpec.dynamics``), loop unrolling, MJX's implementation
+    (``impl``), the update's method, and ``xla_defaults`` (XLA's default CPU options instead of
+    ``runtime.cpu_compiler_options``)."""
     _check(ensembles, horizon, control_period, forecast_dt, repeats, unroll, threads)
     tuning, runtime.XLA_CPU_TUNING = runtime.XLA_CPU_TUNING, not xla_defaults
     try:
         with single_threaded_blas():
             return _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, model,
-                          integrator, update_method, dynamics_kind, unroll, xla_defaults)
+                          integrator, update_method, dynamics_kind, unroll, xla_defaults, impl)
     finally:
         runtime.XLA_CPU_TUNING = tuning
 
@@ -116,11 +117,11 @@ def _check(ensembles, horizon, control_period, forecast_dt, repeats, unroll, thr
 
 
 def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, model, integrator,
-           update_method, dynamics_kind, unroll, xla_defaults) -> list[dict]:
+           update_method, dynamics_kind, unroll, xla_defaults, impl) -> list[dict]:
     vehicle = analyse(model or DEFAULT_MODEL)
     periods = max(1, int(round(horizon / control_period)))
     spec = ForecastSpec(control_period=control_period, periods=periods, max_dt=forecast_dt,
-                        integrator=integrator, dynamics=dynamics_kind, unroll=unroll)
+                        integrator=integrator, dynamics=dynamics_kind, unroll=unroll, impl=impl)
     fc = jit(make_forecast(vehicle, spec))            # one trace; compiled once per E
     accuracy = forecast_accuracy(vehicle, spec, fc)
     mj_model = forecast_model(vehicle, spec)
@@ -149,6 +150,7 @@ def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, mo
         }, repeats)
         rows.append({"ensemble": E, "horizon_s": periods * control_period,
                      "forecast_dt_s": spec.dt, "steps": nstep, "integrator": integrator,
+                     "impl": impl,
                      "dynamics": dynamics_kind, "unroll": unroll, "xla_defaults": xla_defaults,
                      "update_method": update_method, "project_s": t["cycle"],
                      "forecast_s": t["forecast"], "forecast_ratio": t["forecast"] / t["native"],
@@ -162,7 +164,8 @@ def print_table(rows: list[dict]) -> None:
         return
     print(f"machine: {rows[0]['machine']}")
     print(f"horizon {rows[0]['horizon_s']} s, forecast dt {rows[0]['forecast_dt_s']:.4g} s "
-          f"({rows[0]['steps']} steps, {rows[0]['integrator']}, dynamics {rows[0]['dynamics']}, "
+          f"({rows[0]['steps']} steps, {rows[0]['integrator']} on MJX {rows[0]['impl']}, "
+          f"dynamics {rows[0]['dynamics']}, "
           f"unroll {rows[0]['unroll']}, update {rows[0]['update_method']}"
           f"{', XLA defaults' if rows[0]['xla_defaults'] else ''}), "
           f"native threads {rows[0]['native_threads']}")

@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--forecast-dt", type=float, default=0.125, help="forecast integrator step, s")
     b.add_argument("--integrator", choices=["rk4", "mjx"], default="rk4",
                    help="forecast integrator (see README: Accuracy of the forecast)")
+    b.add_argument("--impl", choices=["jax", "warp"], default="jax",
+                   help="MJX implementation of the forecast (warp: MuJoCo Warp, integrator mjx, "
+                        "needs the warp extra)")
     b.add_argument("--update-method", choices=["svd", "gram"], default="svd")
     b.add_argument("--dynamics", choices=["lean", "forward"], default="lean",
                    help="rk4 forecast's dynamics: MJX's smooth pipeline with an unrolled solve "
@@ -165,7 +168,7 @@ def cmd_bench(args) -> int:
                           repeats=args.repeats, threads=args.threads, model=args.model,
                           integrator=args.integrator, update_method=args.update_method,
                           dynamics_kind=args.dynamics, unroll=args.unroll,
-                          xla_defaults=args.xla_defaults)
+                          xla_defaults=args.xla_defaults, impl=args.impl)
     if args.json:
         for row in rows:
             print(json.dumps(row))

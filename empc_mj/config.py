@@ -30,6 +30,8 @@ class RunConfig:
     horizon_steps: int = 4                # N control periods in the forecast horizon
     forecast_max_dt: float = 0.125        # s, the forecast's largest integrator step
     forecast_integrator: str = "rk4"      # "rk4" (4th order, integrate.py) or "mjx" (mjx.step)
+    forecast_impl: str = "jax"            # MJX implementation: "jax", or "warp" (MuJoCo Warp,
+                                          # the optional extra; integrator "mjx" only)
     ensemble: int = 100                   # E members
     rho: tuple[float, ...] = (1e-3,) * NSTATE     # tolerance per performance variable
     sigma0: float = 0.01                  # prior spread per rotor (on a 0..12 command range)
@@ -96,6 +98,10 @@ class RunConfig:
         check_options(self)
         if self.forecast_integrator not in ("rk4", "mjx"):
             bad(f"forecast_integrator must be rk4 or mjx, got {self.forecast_integrator!r}")
+        if self.forecast_impl not in ("jax", "warp"):
+            bad(f"forecast_impl must be jax or warp, got {self.forecast_impl!r}")
+        if self.forecast_impl == "warp" and self.forecast_integrator != "mjx":
+            bad("forecast_impl warp runs mjx.step: it needs forecast_integrator mjx")
         if self.spread not in SPREAD_RULES:
             bad(f"spread must be one of {', '.join(SPREAD_RULES)}, got {self.spread!r}")
         if not 0 < self.spread_floor <= 1:

@@ -17,7 +17,8 @@ from .sampling import SpreadRule
 
 def forecast_spec(config) -> ForecastSpec:
     return ForecastSpec(control_period=config.control_period, periods=config.horizon_steps,
-                        max_dt=config.forecast_max_dt, integrator=config.forecast_integrator)
+                        max_dt=config.forecast_max_dt, integrator=config.forecast_integrator,
+                        impl=config.forecast_impl)
 
 
 def build_empc(config, vehicle) -> EMPC:

@@ -6,14 +6,16 @@
 Each member's command is held for the whole horizon of N control periods; the forecast integrates
 ``substeps`` steps per period, with the fourth-order RK4 of ``integrate.py`` over MJX's dynamics
 (``dynamics.py``; default, ``integrator="rk4"``) or with ``mjx.step`` and the model's own integrator
-(``integrator="mjx"``). ``jax.vmap`` runs the members side by side, ``lax.scan`` marches
-over the periods. The per-period states are returned, not only the terminal one, so that trajectory
+(``integrator="mjx"``), the latter on either of MJX's implementations (``impl``: JAX, or MuJoCo
+Warp with the optional ``warp`` extra). ``jax.vmap`` runs the members side by side, ``lax.scan``
+marches over the periods. The per-period states are returned, not only the terminal one, so that trajectory
 tracking (the paper's M^traj) can use the same rollouts.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import io
 from dataclasses import dataclass
 from typing import Callable
@@ -42,6 +44,7 @@ CPU_BATCH = 2048   # members per vmapped batch on the CPU backend (see ``forecas
 # (E = 4096), where a run of many cycles outweighs a few seconds of compile. A GPU keeps the
 # unrolled stages (fewer loop iterations, each a round of launches; not measured there).
 STAGE_LOOP_MIN_E, STAGE_LOOP_MAX_E = 100, CPU_BATCH
+IMPLS = ("jax", "warp")   # MJX implementations the forecast runs on (ForecastSpec.impl)
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,7 @@ class ForecastSpec:
     integrator: str = "rk4"   # "rk4": integrate.rk4_step; "mjx": mjx.step, the model's integrator
     dynamics: str = "lean"    # rk4 only. "lean": dynamics.smooth_qacc; "forward": mjx.forward
     unroll: int = 1           # periods per iteration of the compiled loop (lax.scan's unroll)
+    impl: str = "jax"         # MJX implementation; "warp" (MuJoCo Warp) runs integrator "mjx" only
 
     @property
     def substeps(self) -> int:
@@ -100,6 +104,28 @@ def forecast_model(vehicle: Vehicle, spec: ForecastSpec) -> mujoco.MjModel:
     return model
 
 
+def put_forecast_model(model: mujoco.MjModel, spec: ForecastSpec, path: str):
+    """(mjx.Model, None) for MJX's JAX implementation, (mjx.Model, mjx.Data at rest) for MuJoCo
+    Warp, whose data is made from the MjModel, outside any trace. Errors are one ``UserError``
+    line: an unknown or uninstalled implementation, or a model MJX cannot take."""
+    if spec.impl not in IMPLS:
+        raise UserError(f"unknown forecast impl {spec.impl!r} ({' or '.join(IMPLS)})")
+    warp = spec.impl == "warp"
+    if warp and spec.integrator != "mjx":
+        raise UserError("forecast impl 'warp' runs mjx.step with the model's integrator: "
+                        "use integrator 'mjx'")
+    if warp and importlib.util.find_spec("warp") is None:
+        raise UserError("forecast impl 'warp' needs warp-lang: pip install 'empc-mj[warp]'")
+    try:
+        mx = mjx.put_model(model, impl=spec.impl)
+        return mx, (mjx.make_data(model, impl="warp") if warp else None)
+    except Exception as exc:
+        msg = " ".join(str(exc).split())
+        by = "MuJoCo Warp" if warp else "MJX"
+        raise UserError(f"{path}: the MJX forecast cannot use this model "
+                        f"(unsupported by {by}: {msg})") from None
+
+
 def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
     """Return ``forecast(qpos, qvel, U) -> states`` (pure, jit-able).
 
@@ -107,12 +133,7 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
     states (E, N, 12): the paper's state at the end of each control period.
     """
     model = forecast_model(vehicle, spec)
-    try:
-        mx = mjx.put_model(model)
-    except Exception as exc:
-        msg = " ".join(str(exc).split())
-        raise UserError(f"{vehicle.path}: the MJX forecast cannot use this model "
-                        f"(unsupported by MJX: {msg})") from None
+    mx, data_rest = put_forecast_model(model, spec, vehicle.path)
     qa, va, substeps = vehicle.qpos_adr, vehicle.qvel_adr, spec.substeps
     if spec.dynamics not in ("lean", "forward"):
         raise UserError(f"unknown forecast dynamics {spec.dynamics!r} (lean or forward)")
@@ -123,7 +144,7 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         raise UserError(f"unknown forecast integrator {spec.integrator!r} (rk4 or mjx)")
 
     def member(qpos, qvel, ctrl, loop):    # (nq,), (nv,), (nu,); loop: rk4_step's loop_stages
-        data0 = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+        data0 = (data_rest or mjx.make_data(mx)).replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
         if spec.integrator == "rk4":
             # Only (qpos, qvel) evolve: carry them alone, so no other field of mjx.Data rides
             # through the loops (each carried buffer is copied per iteration on a GPU).
@@ -144,7 +165,8 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         return states                                        # (N, 12)
 
     def forecast(qpos, qvel, U):
-        dtype = jnp.result_type(float)                       # float32 unless x64 is enabled
+        # float32 unless x64 is enabled; MuJoCo Warp computes in float32 only
+        dtype = jnp.result_type(float) if data_rest is None else data_rest.qpos.dtype
         qpos, qvel, U = (jnp.asarray(a, dtype) for a in (qpos, qvel, U))
         cpu = jax.default_backend() == "cpu"
         loop = cpu and STAGE_LOOP_MIN_E <= U.shape[0] <= STAGE_LOOP_MAX_E

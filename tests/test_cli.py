@@ -130,12 +130,15 @@ def test_single_threaded_blas_limits_and_restores():
     (["run", "climb", "--model", "{bad}/malformed.xml"], "cannot load model"),
     (["run", "climb", "--ensemble", "ten"], "invalid int value"),
     (["run", "climb", "--set", "horizon=3"], "unknown keys"),
+    (["run", "climb", "--set", 'forecast_impl="gpu"'], "forecast_impl must be jax or warp"),
+    (["run", "climb", "--set", 'forecast_impl="warp"'], "needs forecast_integrator mjx"),
     (["run"], "give a scenario"),
     (["run", "--config", "no/such/config.json"], "cannot read configuration"),
     (["bench", "forecast", "--ensemble", "1"], "ensemble sizes must be >= 2"),
     (["bench", "forecast", "--forecast-dt", "0"], "forecast dt must be > 0"),
     (["bench", "forecast", "--unroll", "0", "--repeats", "0"], "repeats must be >= 1, got 0; unroll"),
     (["bench", "forecast", "--threads", "0"], "threads must be >= 1, got 0"),
+    (["bench", "forecast", "--impl", "warp", "-E", "2"], "use integrator 'mjx'"),
 ])
 def test_bad_input_one_line_exit_2(args, needle, bad_models, capsys, tmp_path):
     args = [a.replace("{bad}", str(bad_models)) for a in args]

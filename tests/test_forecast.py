@@ -11,8 +11,10 @@ RK-weighted body rate, ``mj_integratePos``), which isolates MJX's float32 arithm
 choice of integrator; (3) the plant (C MuJoCo, RK4 at 5 ms) for the cost of the coarse grid.
 """
 
+import dataclasses
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -318,3 +320,34 @@ def test_forecast_fast_paths_give_the_reference_result(vehicle, case, rk4_foreca
         err = rel_err(out, ref)
         print(f"{name}: max rel err {err.max():.1e}")
         assert err.max() <= 1e-5, name
+
+
+def test_warp_forecast_matches_the_jax_forecast(vehicle, case, forecast_spec):
+    """MJX's MuJoCo Warp implementation (``impl="warp"``, the optional ``warp`` extra) runs the
+    same ``mjx.step`` RK4 as the JAX one: every per-period state within 1e-5 relative of C
+    MuJoCo's physics integrated by that scheme (measured 9e-7) and of the JAX forecast."""
+    pytest.importorskip("warp", reason="the warp extra is not installed")
+    spec = dataclasses.replace(forecast_spec, impl="warp")
+    out = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"], case["U"]))
+    assert out.shape == case["mjx"].shape and out.dtype == np.float32
+    for name, ref in (("C physics, same scheme", case["c_scheme"]), ("JAX forecast", case["mjx"])):
+        err = rel_err(out, ref)
+        print(f"MuJoCo Warp vs {name}: max rel err {err.max():.1e}")
+        assert err.max() <= 1e-5, name
+
+
+def test_forecast_impl_errors(vehicle, monkeypatch):
+    """Each unusable implementation setting is one ``UserError`` line, before anything compiles."""
+    import importlib.util
+
+    from empc_mj.errors import UserError
+    cases = {ForecastSpec(0.25, 4, 0.125, impl="cuda"): "unknown forecast impl 'cuda'",
+             ForecastSpec(0.25, 4, 0.125, impl="warp"): "use integrator 'mjx'"}
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "warp" else real_find_spec(name, *a))
+    cases[ForecastSpec(0.25, 4, 0.125, integrator="mjx", impl="warp")] = \
+        "needs warp-lang: pip install 'empc-mj[warp]'"
+    for spec, message in cases.items():
+        with pytest.raises(UserError, match=re.escape(message)):
+            make_forecast(vehicle, spec)

@@ -1,0 +1,71 @@
+"""The floor under any EMPC cycle on this device: one jit call's round trip, as the closed loop
+makes it (a small host array in, a small array back), for a trivial computation and for the
+cycle's own signature (state pytree, input vector, key) with no work in it.
+
+    python scripts/dispatch_floor.py [--repeats 2000]
+
+Prints medians in microseconds; the cycle's time above these is its device work and its
+own dispatch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from empc_mj.bench import machine
+
+
+def median_us(fn, repeats: int) -> float:
+    for _ in range(20):
+        fn()
+    t = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        t.append(time.perf_counter() - t0)
+    return 1e6 * statistics.median(t)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--repeats", type=int, default=2000)
+    a = p.parse_args(argv)
+    x = np.zeros(26, np.float32)                    # qpos, qvel, goal, index: the cycle's input
+    dev = jax.device_put(x)
+    typed_key, raw_key = jax.random.key(0), jax.random.PRNGKey(0)
+    state = (jnp.zeros(4), jnp.zeros(()))
+    add = jax.jit(lambda v: v + 1.0)
+
+    def cycle_like(s, v, k):                        # the cycle's signature, no work in it
+        if not jnp.issubdtype(k.dtype, jax.dtypes.prng_key):
+            k = jax.random.wrap_key_data(k)
+        k = jax.random.fold_in(k, v[-1].astype(jnp.uint32))
+        out = jnp.concatenate([v[:4] + s[0], v[:1] + s[1], jax.random.normal(k, (1,))])
+        return out, (s[0] + 1.0, s[1]), v[:3]
+    cycle = jax.jit(cycle_like)
+    one_out = jax.jit(lambda s, v, k: cycle_like(s, v, k)[0])
+    rows = {
+        "dispatch only (device array in, no wait)": lambda: add(dev),
+        "dispatch + wait (device array in)": lambda: add(dev).block_until_ready(),
+        "device_put alone": lambda: jax.device_put(x).block_until_ready(),
+        "host array in, host array back": lambda: np.asarray(add(x)),
+        "cycle signature, typed key, 3 outputs": lambda: np.asarray(cycle(state, x, typed_key)[0]),
+        "cycle signature, raw uint32 key": lambda: np.asarray(cycle(state, x, raw_key)[0]),
+        "cycle signature, one output": lambda: np.asarray(one_out(state, x, typed_key)),
+        "cycle signature, input already on device": lambda: np.asarray(
+            cycle(state, dev, typed_key)[0]),
+    }
+    print(f"machine: {machine()}")
+    for name, fn in rows.items():
+        print(f"{median_us(fn, a.repeats):9.1f} us  {name}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
