@@ -288,6 +288,26 @@ def test_cpu_stage_loop_forecast_equals_unrolled(vehicle, case, monkeypatch):
     np.testing.assert_allclose(looped, unrolled, rtol=1e-5, atol=1e-5)
 
 
+def test_cpu_stage_loop_is_chosen_by_ensemble_size(vehicle, monkeypatch):
+    """The CPU forecast loops over the RK4 stages exactly for ``STAGE_LOOP_MIN_E <= E <=
+    STAGE_LOOP_MAX_E`` (a choice of speed alone, so it is checked at trace time: nothing
+    compiles)."""
+    import empc_mj.forecast as F
+    seen, real = [], F.rk4_step
+
+    def recording(qacc, layout, data, dt, loop_stages=False):
+        seen.append(loop_stages)
+        return real(qacc, layout, data, dt, loop_stages)
+    monkeypatch.setattr(F, "rk4_step", recording)
+    forecast = make_forecast(vehicle, ForecastSpec(control_period=0.25, periods=4, max_dt=0.125))
+    qpos, qvel = state_to_free_joint(X0)
+    lo, hi = F.STAGE_LOOP_MIN_E, F.STAGE_LOOP_MAX_E
+    for members in (lo - 1, lo, hi, hi + 1):
+        seen.clear()
+        jax.eval_shape(forecast, qpos, qvel, np.zeros((members, vehicle.nu)))
+        assert seen and set(seen) == {lo <= members <= hi}, members
+
+
 def test_cpu_batched_forecast_equals_vmap(vehicle, case, monkeypatch):
     """Above ``CPU_BATCH`` members the CPU forecast runs in batches (lax.map); with a batch of 3
     for E = 8 (a remainder included) it equals the single vmapped batch to float32 round-off."""
