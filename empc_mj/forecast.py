@@ -116,6 +116,9 @@ def put_forecast_model(model: mujoco.MjModel, spec: ForecastSpec, path: str):
                         "use integrator 'mjx'")
     if warp and importlib.util.find_spec("warp") is None:
         raise UserError("forecast impl 'warp' needs warp-lang: pip install 'empc-mj[warp]'")
+    if warp:
+        import warp as wp
+        wp.config.log_level = wp.LOG_WARNING   # no line per module on stdout (bench --json's)
     try:
         mx = mjx.put_model(model, impl=spec.impl)
         return mx, (mjx.make_data(model, impl="warp") if warp else None)

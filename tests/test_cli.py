@@ -102,6 +102,21 @@ def test_bench_prints_rows_beside_native_mujoco(capsys):
     assert runtime.XLA_CPU_TUNING and runtime.cpu_compiler_options()
 
 
+def test_bench_on_mujoco_warp_prints_json_only():
+    """``--impl warp`` (the warp extra): stdout holds only the JSON rows; Warp's own start-up
+    and per-module lines are silenced. In a fresh process, where Warp starts and loads its
+    modules."""
+    pytest.importorskip("warp", reason="the warp extra is not installed")
+    proc = subprocess.run([sys.executable, "-m", "empc_mj.cli", "bench", "forecast", "-E", "2",
+                           "--horizon", "0.25", "--forecast-dt", "0.25", "--integrator", "mjx",
+                           "--impl", "warp", "--repeats", "1", "--json"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    rows = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert [(r["ensemble"], r["impl"], r["integrator"]) for r in rows] == [(2, "warp", "mjx")]
+    assert rows[0]["horizon_pos_err_m"] < 1e-4
+
+
 def test_single_threaded_blas_limits_and_restores():
     """Inside ``single_threaded_blas`` every BLAS library threadpoolctl sees runs on one thread;
     on leaving, the previous thread counts return."""
