@@ -165,7 +165,7 @@ def print_table(rows: list[dict]) -> None:
     print(f"machine: {rows[0]['machine']}")
     print(f"horizon {rows[0]['horizon_s']} s, forecast dt {rows[0]['forecast_dt_s']:.4g} s "
           f"({rows[0]['steps']} steps, {rows[0]['integrator']} on MJX {rows[0]['impl']}, "
-          f"dynamics {rows[0]['dynamics']}, "
+          f"{'dynamics ' + rows[0]['dynamics'] + ', ' if rows[0]['integrator'] == 'rk4' else ''}"
           f"unroll {rows[0]['unroll']}, update {rows[0]['update_method']}"
           f"{', XLA defaults' if rows[0]['xla_defaults'] else ''}), "
           f"native threads {rows[0]['native_threads']}")

@@ -98,8 +98,9 @@ class RunConfig:
         check_options(self)
         if self.forecast_integrator not in ("rk4", "mjx"):
             bad(f"forecast_integrator must be rk4 or mjx, got {self.forecast_integrator!r}")
-        if self.forecast_impl not in ("jax", "warp"):
-            bad(f"forecast_impl must be jax or warp, got {self.forecast_impl!r}")
+        from .forecast import IMPLS
+        if self.forecast_impl not in IMPLS:
+            bad(f"forecast_impl must be {' or '.join(IMPLS)}, got {self.forecast_impl!r}")
         if self.forecast_impl == "warp" and self.forecast_integrator != "mjx":
             bad("forecast_impl warp runs mjx.step: it needs forecast_integrator mjx")
         if self.spread not in SPREAD_RULES:

@@ -147,7 +147,8 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         raise UserError(f"unknown forecast integrator {spec.integrator!r} (rk4 or mjx)")
 
     def member(qpos, qvel, ctrl, loop):    # (nq,), (nv,), (nu,); loop: rk4_step's loop_stages
-        data0 = (data_rest or mjx.make_data(mx)).replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+        rest = mjx.make_data(mx) if data_rest is None else data_rest
+        data0 = rest.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
         if spec.integrator == "rk4":
             # Only (qpos, qvel) evolve: carry them alone, so no other field of mjx.Data rides
             # through the loops (each carried buffer is copied per iteration on a GPU).

@@ -102,7 +102,7 @@ def test_bench_prints_rows_beside_native_mujoco(capsys):
     assert runtime.XLA_CPU_TUNING and runtime.cpu_compiler_options()
 
 
-def test_bench_on_mujoco_warp_prints_json_only():
+def test_bench_on_mujoco_warp_prints_json_only(capsys):
     """``--impl warp`` (the warp extra): stdout holds only the JSON rows; Warp's own start-up
     and per-module lines are silenced. In a fresh process, where Warp starts and loads its
     modules."""
@@ -115,6 +115,10 @@ def test_bench_on_mujoco_warp_prints_json_only():
     rows = [json.loads(line) for line in proc.stdout.splitlines()]
     assert [(r["ensemble"], r["impl"], r["integrator"]) for r in rows] == [(2, "warp", "mjx")]
     assert rows[0]["horizon_pos_err_m"] < 1e-4
+    from empc_mj.bench import print_table
+    print_table(rows)                   # the table names the implementation; rk4's dynamics only
+    header = capsys.readouterr().out.splitlines()[1]
+    assert "mjx on MJX warp" in header and "dynamics" not in header, header
 
 
 def test_single_threaded_blas_limits_and_restores():
