@@ -66,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--unroll", type=int, default=1, help="horizon periods per compiled loop step")
     b.add_argument("--xla-defaults", action="store_true",
                    help="XLA's default CPU options instead of the forecast's tuned ones")
+    b.add_argument("--transfers", choices=["pageable", "pinned"], default="pageable",
+                   help="the cycle's host transfers: plain NumPy or through pinned host memory")
     b.add_argument("--repeats", type=int, default=20)
     b.add_argument("--threads", type=int, default=None, help="native rollout threads (default: all cores)")
     b.add_argument("--model", help="MJCF file (default: the paper's quadrotor)")
@@ -168,7 +170,8 @@ def cmd_bench(args) -> int:
                           repeats=args.repeats, threads=args.threads, model=args.model,
                           integrator=args.integrator, update_method=args.update_method,
                           dynamics_kind=args.dynamics, unroll=args.unroll,
-                          xla_defaults=args.xla_defaults, impl=args.impl)
+                          xla_defaults=args.xla_defaults, impl=args.impl,
+                          transfers=args.transfers)
     if args.json:
         for row in rows:
             print(json.dumps(row))

@@ -15,7 +15,7 @@ import numpy as np
 
 from .forecast import ForecastSpec, make_forecast
 from .model import Vehicle
-from .runtime import jit, jit_key
+from .runtime import jit, jit_key, pinned_host
 from .sampling import SpreadRule, sample_prior, select
 from .state import ANGLE_MASK, POS
 from .update import empc_update, weakest_singular, whitened_gram
@@ -70,8 +70,11 @@ def jit_cycle(cycle, vehicle: Vehicle):
     """
     nq, nv, nu = vehicle.model.nq, vehicle.model.nv, vehicle.nu
     k = vehicle.perturbation.shape[1]
+    pinned = pinned_host()           # None: plain transfers (runtime.HOST_TRANSFERS)
 
     def packed(state, x, key):
+        if pinned is not None:       # the input sits in pinned host memory: copy it in here
+            x = jax.device_put(x, pinned.with_memory_kind("device"))
         key = jax.random.fold_in(key, x[-1].astype(jnp.uint32))
         ctrl, new_state, info = cycle(state, x[:nq], x[nq:nq + nv], x[nq + nv:-1], key)
         to_host = jnp.concatenate([ctrl, info.posterior_std, jnp.ravel(info.prior_sigma),
@@ -79,7 +82,13 @@ def jit_cycle(cycle, vehicle: Vehicle):
         return to_host, new_state, info._replace(posterior_std=None, prior_sigma=None,
                                                  spread_gram=None)
 
-    compiled, dtype = jit(packed), np.dtype(jnp.result_type(float))
+    dtype = np.dtype(jnp.result_type(float))
+    if pinned is None:
+        compiled = jit(packed)
+    else:   # jit's own transfers of the NumPy input and the result go through pinned memory
+        on_device = pinned.with_memory_kind("device")
+        compiled = jit(packed, in_shardings=(on_device, pinned, on_device),
+                       out_shardings=(pinned, on_device, on_device))
 
     def call(state, qpos, qvel, goal, key, index: int = 0):
         if not 0 <= index < MAX_CYCLE_INDEX:

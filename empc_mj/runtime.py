@@ -12,6 +12,8 @@ import jax
 from threadpoolctl import threadpool_limits
 
 XLA_CPU_TUNING = True   # False: XLA's default CPU options (``empc-mj bench --xla-defaults``)
+HOST_TRANSFERS = "pageable"   # the cycle's host transfers: "pageable" or "pinned" (``pinned_host``)
+TRANSFER_KINDS = ("pageable", "pinned")
 
 
 def enable_compilation_cache() -> None:
@@ -47,9 +49,20 @@ def cpu_compiler_options() -> dict:
     return {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_multi_thread_eigen": False}
 
 
+def pinned_host():
+    """The sharding the control cycle's two host transfers go through: the default device's
+    pinned (page-locked) host memory when ``HOST_TRANSFERS`` is "pinned", else None (plain
+    NumPy arguments and results, which the runtime stages through its own buffers)."""
+    if HOST_TRANSFERS not in TRANSFER_KINDS:
+        raise ValueError(f"HOST_TRANSFERS must be one of {TRANSFER_KINDS}, got {HOST_TRANSFERS!r}")
+    if HOST_TRANSFERS == "pageable":
+        return None
+    return jax.sharding.SingleDeviceSharding(jax.devices()[0], memory_kind="pinned_host")
+
+
 def jit_key() -> tuple:
     """What ``jit`` adds to a compiled function's identity (for caches of compiled cycles)."""
-    return tuple(sorted(cpu_compiler_options().items()))
+    return tuple(sorted(cpu_compiler_options().items())) + (HOST_TRANSFERS,)
 
 
 def jit(fn: Callable, **kwargs) -> Callable:

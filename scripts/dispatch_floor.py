@@ -41,6 +41,15 @@ def main(argv=None) -> int:
     typed_key, raw_key = jax.random.key(0), jax.random.PRNGKey(0)
     state = (jnp.zeros(4), jnp.zeros(()))
     add = jax.jit(lambda v: v + 1.0)
+    # The same through pinned (page-locked) host memory: the input put there on the host and
+    # copied in by the program, the result written there by the program.
+    pinned = jax.sharding.SingleDeviceSharding(jax.devices()[0], memory_kind="pinned_host")
+    on_device = pinned.with_memory_kind("device")
+    add_pin_in = jax.jit(lambda v: jax.device_put(v, on_device) + 1.0)
+    add_pin_out = jax.jit(lambda v: jax.device_put(v + 1.0, pinned))
+    add_pin_both = jax.jit(lambda v: jax.device_put(jax.device_put(v, on_device) + 1.0, pinned))
+    add_pin_arg = jax.jit(lambda v: jax.device_put(v, on_device) + 1.0, in_shardings=pinned,
+                          out_shardings=pinned)    # NumPy in: jit's own transfer to pinned
 
     def cycle_like(s, v, k):                        # the cycle's signature, no work in it
         if not jnp.issubdtype(k.dtype, jax.dtypes.prng_key):
@@ -55,6 +64,11 @@ def main(argv=None) -> int:
         "dispatch + wait (device array in)": lambda: add(dev).block_until_ready(),
         "device_put alone": lambda: jax.device_put(x).block_until_ready(),
         "host array in, host array back": lambda: np.asarray(add(x)),
+        "device_put to pinned host alone": lambda: jax.device_put(x, pinned).block_until_ready(),
+        "pinned in, host array back": lambda: np.asarray(add_pin_in(jax.device_put(x, pinned))),
+        "host array in, pinned back": lambda: np.asarray(add_pin_out(x)),
+        "pinned in, pinned back": lambda: np.asarray(add_pin_both(jax.device_put(x, pinned))),
+        "host array in and back, both shardings pinned": lambda: np.asarray(add_pin_arg(x)),
         "cycle signature, typed key, 3 outputs": lambda: np.asarray(cycle(state, x, typed_key)[0]),
         "cycle signature, raw uint32 key": lambda: np.asarray(cycle(state, x, raw_key)[0]),
         "cycle signature, one output": lambda: np.asarray(one_out(state, x, typed_key)),

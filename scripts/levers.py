@@ -29,6 +29,9 @@ LEVERS = {
               dict(dynamics_kind="lean", update_method="gram", forecast_dt=0.25)),
     "unroll": ("+ horizon loop fully unrolled",
                dict(dynamics_kind="lean", update_method="gram", forecast_dt=0.25, unroll=4)),
+    "pinned": ("dt250 + the cycle's host transfers through pinned host memory",
+               dict(dynamics_kind="lean", update_method="gram", forecast_dt=0.25,
+                    transfers="pinned")),
     # Not cumulative: MuJoCo Warp runs mjx.step, the model's own RK4, in place of the lean RK4.
     "warp": ("MJX impl warp (MuJoCo Warp): mjx.step with the model's RK4 at 0.25 s, Gram update",
              dict(integrator="mjx", impl="warp", update_method="gram", forecast_dt=0.25)),

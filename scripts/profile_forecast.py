@@ -29,6 +29,7 @@ import numpy as np
 
 from empc_mj.controller import EMPC, EMPCParams
 from empc_mj.forecast import ForecastSpec, make_forecast
+from empc_mj import runtime
 from empc_mj.model import DEFAULT_MODEL, analyse
 from empc_mj.runtime import jit, single_threaded_blas
 from empc_mj.state import state_to_free_joint
@@ -44,6 +45,8 @@ def main(argv=None) -> int:
     p.add_argument("--forecast-dt", type=float, default=0.125)
     p.add_argument("--cycle", action="store_true", help="trace the whole EMPC cycle")
     p.add_argument("--update-method", choices=["svd", "gram"], default="svd")
+    p.add_argument("--transfers", choices=["pageable", "pinned"], default="pageable",
+                   help="the cycle's host transfers (runtime.HOST_TRANSFERS)")
     p.add_argument("--calls", type=int, default=5, help="calls traced")
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--out", help="prefix for PREFIX.txt and PREFIX.hlo")
@@ -56,6 +59,7 @@ def main(argv=None) -> int:
         (a.ensemble, vehicle.nu)), jax.numpy.result_type(float))
     run = lambda: fc(qpos, qvel, U).block_until_ready()   # noqa: E731
     if a.cycle:
+        runtime.HOST_TRANSFERS = a.transfers
         ctl = EMPC(vehicle, spec, EMPCParams(ensemble=a.ensemble, update_method=a.update_method))
         state, key, goal = ctl.init(), jax.random.key(0), np.r_[1.0, 1.0, 1.0, np.zeros(9)]
         run = lambda: jax.block_until_ready(ctl.step(state, qpos, qvel, goal, key))  # noqa: E731

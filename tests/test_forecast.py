@@ -257,6 +257,33 @@ def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
         ctl.step(st, qpos, qvel, goal, key, C.MAX_CYCLE_INDEX)
 
 
+def test_pinned_host_transfers_give_the_same_cycle(vehicle, monkeypatch):
+    """The cycle's transfers through pinned host memory (``runtime.HOST_TRANSFERS = "pinned"``,
+    a GPU option that the CPU backend runs too) give exactly what the plain transfers give:
+    the same command, spreads and Gram matrix, and the state stays on the device."""
+    from empc_mj import runtime
+    params = C.EMPCParams(ensemble=16)
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
+    qpos, qvel = state_to_free_joint(X0)
+    goal = np.zeros(12)
+    goal[:3] = X0[:3] + 1.0
+    out = {}
+    for kind in runtime.TRANSFER_KINDS:
+        monkeypatch.setattr(runtime, "HOST_TRANSFERS", kind)
+        ctl = C.EMPC(vehicle, spec, params)
+        out[kind] = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(3), 2)
+    assert runtime.pinned_host().memory_kind == "pinned_host"
+    (c0, s0, i0), (c1, s1, i1) = out["pageable"], out["pinned"]
+    np.testing.assert_array_equal(c1, c0)
+    np.testing.assert_array_equal(i1.posterior_std, i0.posterior_std)
+    np.testing.assert_array_equal(i1.spread_gram, i0.spread_gram)
+    assert s1.center.sharding.memory_kind == s0.center.sharding.memory_kind
+    np.testing.assert_array_equal(np.asarray(s1.center), np.asarray(s0.center))
+    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "zero-copy")
+    with pytest.raises(ValueError, match="HOST_TRANSFERS"):
+        runtime.pinned_host()
+
+
 def test_gram_update_path_gives_the_same_command(vehicle):
     """One EMPC cycle (float32, E = 16, from a tilted moving state toward a goal 1 m away) with
     the Gram fast path and with the SVD: commands within 1e-4 N of each other (float32 on the
