@@ -84,11 +84,11 @@ def forecast_accuracy(vehicle, spec: ForecastSpec, forecast=None, members: int =
 def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
                    forecast_dt=0.125, repeats=20, threads=None, model=None, integrator="rk4",
                    update_method="svd", dynamics_kind="lean", unroll=1,
-                   xla_defaults=False, impl="jax", transfers="pageable") -> list[dict]:
+                   xla_defaults=False, impl="jax", transfers="auto") -> list[dict]:
     """One row per E. The levers of ``empc-mj bench`` are the arguments: the forecast's grid and
     integrator, its dynamics (``ForecastSpec.dynamics``), loop unrolling, MJX's implementation
     (``impl``), the update's method, ``xla_defaults`` (XLA's default CPU options instead of
-    ``runtime.cpu_compiler_options``) and the cycle's host ``transfers`` (``runtime.pinned_host``)."""
+    ``runtime.cpu_compiler_options``) and how the cycle's result comes back (``transfers``, ``runtime.pinned_host``)."""
     _check(ensembles, horizon, control_period, forecast_dt, repeats, unroll, threads)
     if transfers not in runtime.TRANSFER_KINDS:
         raise UserError(f"bench: transfers must be one of {', '.join(runtime.TRANSFER_KINDS)}, "
@@ -156,7 +156,7 @@ def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, mo
                      "forecast_dt_s": spec.dt, "steps": nstep, "integrator": integrator,
                      "impl": impl,
                      "dynamics": dynamics_kind, "unroll": unroll, "xla_defaults": xla_defaults,
-                     "update_method": update_method, "transfers": runtime.HOST_TRANSFERS,
+                     "update_method": update_method, "transfers": runtime.host_transfers(),
                      "project_s": t["cycle"],
                      "forecast_s": t["forecast"], "forecast_ratio": t["forecast"] / t["native"],
                      "native_s": t["native"], "ratio": t["cycle"] / t["native"],
@@ -173,7 +173,7 @@ def print_table(rows: list[dict]) -> None:
           f"({rows[0]['steps']} steps, {rows[0]['integrator']} on MJX {rows[0]['impl']}, "
           f"{'dynamics ' + rows[0]['dynamics'] + ', ' if rows[0]['integrator'] == 'rk4' else ''}"
           f"unroll {rows[0]['unroll']}, update {rows[0]['update_method']}, "
-          f"{rows[0].get('transfers', 'pageable')} transfers"
+          f"{rows[0].get('transfers', 'pageable')} result transfer"
           f"{', XLA defaults' if rows[0]['xla_defaults'] else ''}), "
           f"native threads {rows[0]['native_threads']}")
     print(f"forecast error at the horizon vs the plant (C MuJoCo, "

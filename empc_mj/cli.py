@@ -66,8 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--unroll", type=int, default=1, help="horizon periods per compiled loop step")
     b.add_argument("--xla-defaults", action="store_true",
                    help="XLA's default CPU options instead of the forecast's tuned ones")
-    b.add_argument("--transfers", choices=["pageable", "pinned"], default="pageable",
-                   help="the cycle's host transfers: plain NumPy or through pinned host memory")
+    b.add_argument("--transfers", choices=["auto", "pageable", "pinned"], default="auto",
+                   help="the cycle's result transfer: through pinned host memory (auto: on a GPU) "
+                        "or a plain device array")
     b.add_argument("--repeats", type=int, default=20)
     b.add_argument("--threads", type=int, default=None, help="native rollout threads (default: all cores)")
     b.add_argument("--model", help="MJCF file (default: the paper's quadrotor)")

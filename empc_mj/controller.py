@@ -70,11 +70,9 @@ def jit_cycle(cycle, vehicle: Vehicle):
     """
     nq, nv, nu = vehicle.model.nq, vehicle.model.nv, vehicle.nu
     k = vehicle.perturbation.shape[1]
-    pinned = pinned_host()           # None: plain transfers (runtime.HOST_TRANSFERS)
+    pinned = pinned_host()           # None: a plain device result (runtime.HOST_TRANSFERS)
 
     def packed(state, x, key):
-        if pinned is not None:       # the input sits in pinned host memory: copy it in here
-            x = jax.device_put(x, pinned.with_memory_kind("device"))
         key = jax.random.fold_in(key, x[-1].astype(jnp.uint32))
         ctrl, new_state, info = cycle(state, x[:nq], x[nq:nq + nv], x[nq + nv:-1], key)
         to_host = jnp.concatenate([ctrl, info.posterior_std, jnp.ravel(info.prior_sigma),
@@ -85,10 +83,9 @@ def jit_cycle(cycle, vehicle: Vehicle):
     dtype = np.dtype(jnp.result_type(float))
     if pinned is None:
         compiled = jit(packed)
-    else:   # jit's own transfers of the NumPy input and the result go through pinned memory
+    else:   # the program writes the result to pinned host memory; the rest stays on the device
         on_device = pinned.with_memory_kind("device")
-        compiled = jit(packed, in_shardings=(on_device, pinned, on_device),
-                       out_shardings=(pinned, on_device, on_device))
+        compiled = jit(packed, out_shardings=(pinned, on_device, on_device))
 
     def call(state, qpos, qvel, goal, key, index: int = 0):
         if not 0 <= index < MAX_CYCLE_INDEX:

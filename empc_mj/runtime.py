@@ -12,8 +12,8 @@ import jax
 from threadpoolctl import threadpool_limits
 
 XLA_CPU_TUNING = True   # False: XLA's default CPU options (``empc-mj bench --xla-defaults``)
-HOST_TRANSFERS = "pageable"   # the cycle's host transfers: "pageable" or "pinned" (``pinned_host``)
-TRANSFER_KINDS = ("pageable", "pinned")
+HOST_TRANSFERS = "auto"   # the cycle's result transfer: "auto", "pageable" or "pinned" (``pinned_host``)
+TRANSFER_KINDS = ("auto", "pageable", "pinned")
 
 
 def enable_compilation_cache() -> None:
@@ -49,20 +49,33 @@ def cpu_compiler_options() -> dict:
     return {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_multi_thread_eigen": False}
 
 
-def pinned_host():
-    """The sharding the control cycle's two host transfers go through: the default device's
-    pinned (page-locked) host memory when ``HOST_TRANSFERS`` is "pinned", else None (plain
-    NumPy arguments and results, which the runtime stages through its own buffers)."""
+def host_transfers() -> str:
+    """``HOST_TRANSFERS`` resolved: "auto" is "pinned" on an accelerator, "pageable" on the CPU."""
     if HOST_TRANSFERS not in TRANSFER_KINDS:
         raise ValueError(f"HOST_TRANSFERS must be one of {TRANSFER_KINDS}, got {HOST_TRANSFERS!r}")
-    if HOST_TRANSFERS == "pageable":
+    if HOST_TRANSFERS == "auto":
+        return "pageable" if jax.default_backend() == "cpu" else "pinned"
+    return HOST_TRANSFERS
+
+
+def pinned_host():
+    """Where the control cycle's result goes: the default device's pinned (page-locked) host
+    memory when ``host_transfers()`` is "pinned", else None (a device array that NumPy copies
+    back through the runtime's staging buffers).
+
+    On an H100 host a small result written to pinned memory by the program itself came back
+    ~0.12 ms sooner than through the staging copy, and the whole cycle at E = 16384 0.4 ms
+    sooner (BENCHMARKS.md); on the CPU it costs a few microseconds more. The input stays a
+    plain NumPy array: putting it in pinned memory first took longer than the transfer saved.
+    """
+    if host_transfers() == "pageable":
         return None
     return jax.sharding.SingleDeviceSharding(jax.devices()[0], memory_kind="pinned_host")
 
 
 def jit_key() -> tuple:
     """What ``jit`` adds to a compiled function's identity (for caches of compiled cycles)."""
-    return tuple(sorted(cpu_compiler_options().items())) + (HOST_TRANSFERS,)
+    return tuple(sorted(cpu_compiler_options().items())) + (host_transfers(),)
 
 
 def jit(fn: Callable, **kwargs) -> Callable:

@@ -48,8 +48,6 @@ def main(argv=None) -> int:
     add_pin_in = jax.jit(lambda v: jax.device_put(v, on_device) + 1.0)
     add_pin_out = jax.jit(lambda v: jax.device_put(v + 1.0, pinned))
     add_pin_both = jax.jit(lambda v: jax.device_put(jax.device_put(v, on_device) + 1.0, pinned))
-    add_pin_arg = jax.jit(lambda v: jax.device_put(v, on_device) + 1.0, in_shardings=pinned,
-                          out_shardings=pinned)    # NumPy in: jit's own transfer to pinned
 
     def cycle_like(s, v, k):                        # the cycle's signature, no work in it
         if not jnp.issubdtype(k.dtype, jax.dtypes.prng_key):
@@ -68,7 +66,6 @@ def main(argv=None) -> int:
         "pinned in, host array back": lambda: np.asarray(add_pin_in(jax.device_put(x, pinned))),
         "host array in, pinned back": lambda: np.asarray(add_pin_out(x)),
         "pinned in, pinned back": lambda: np.asarray(add_pin_both(jax.device_put(x, pinned))),
-        "host array in and back, both shardings pinned": lambda: np.asarray(add_pin_arg(x)),
         "cycle signature, typed key, 3 outputs": lambda: np.asarray(cycle(state, x, typed_key)[0]),
         "cycle signature, raw uint32 key": lambda: np.asarray(cycle(state, x, raw_key)[0]),
         "cycle signature, one output": lambda: np.asarray(one_out(state, x, typed_key)),

@@ -29,7 +29,7 @@ LEVERS = {
               dict(dynamics_kind="lean", update_method="gram", forecast_dt=0.25)),
     "unroll": ("+ horizon loop fully unrolled",
                dict(dynamics_kind="lean", update_method="gram", forecast_dt=0.25, unroll=4)),
-    "pinned": ("dt250 + the cycle's host transfers through pinned host memory",
+    "pinned": ("dt250 + the cycle's result written to pinned host memory",
                dict(dynamics_kind="lean", update_method="gram", forecast_dt=0.25,
                     transfers="pinned")),
     # Not cumulative: MuJoCo Warp runs mjx.step, the model's own RK4, in place of the lean RK4.
@@ -52,6 +52,7 @@ def main(argv=None) -> int:
     with out.open("w") as f:
         for name in a.levers:
             what, kw = LEVERS[name]
+            kw = {"transfers": "pageable", **kw}   # as they were measured, before 'pinned'
             print(f"\n== {name}: {what}", flush=True)
             rows = [dict(r, lever=name, lever_change=what)
                     for r in bench_forecast(ensembles=a.ensembles, repeats=a.repeats, **kw)]

@@ -45,8 +45,8 @@ def main(argv=None) -> int:
     p.add_argument("--forecast-dt", type=float, default=0.125)
     p.add_argument("--cycle", action="store_true", help="trace the whole EMPC cycle")
     p.add_argument("--update-method", choices=["svd", "gram"], default="svd")
-    p.add_argument("--transfers", choices=["pageable", "pinned"], default="pageable",
-                   help="the cycle's host transfers (runtime.HOST_TRANSFERS)")
+    p.add_argument("--transfers", choices=["auto", "pageable", "pinned"], default="auto",
+                   help="the cycle's result transfer (runtime.HOST_TRANSFERS)")
     p.add_argument("--calls", type=int, default=5, help="calls traced")
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--out", help="prefix for PREFIX.txt and PREFIX.hlo")

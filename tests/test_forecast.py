@@ -257,10 +257,11 @@ def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
         ctl.step(st, qpos, qvel, goal, key, C.MAX_CYCLE_INDEX)
 
 
-def test_pinned_host_transfers_give_the_same_cycle(vehicle, monkeypatch):
-    """The cycle's transfers through pinned host memory (``runtime.HOST_TRANSFERS = "pinned"``,
-    a GPU option that the CPU backend runs too) give exactly what the plain transfers give:
-    the same command, spreads and Gram matrix, and the state stays on the device."""
+def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
+    """The cycle's result written to pinned host memory (``runtime.HOST_TRANSFERS = "pinned"``,
+    what "auto" picks on a GPU; the CPU backend runs it too) gives exactly what the plain
+    transfer gives: the same command, spreads and Gram matrix, and the state stays on the
+    device. "auto" is the plain transfer on the CPU."""
     from empc_mj import runtime
     params = C.EMPCParams(ensemble=16)
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
@@ -268,7 +269,7 @@ def test_pinned_host_transfers_give_the_same_cycle(vehicle, monkeypatch):
     goal = np.zeros(12)
     goal[:3] = X0[:3] + 1.0
     out = {}
-    for kind in runtime.TRANSFER_KINDS:
+    for kind in ("pageable", "pinned"):
         monkeypatch.setattr(runtime, "HOST_TRANSFERS", kind)
         ctl = C.EMPC(vehicle, spec, params)
         out[kind] = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(3), 2)
@@ -277,8 +278,10 @@ def test_pinned_host_transfers_give_the_same_cycle(vehicle, monkeypatch):
     np.testing.assert_array_equal(c1, c0)
     np.testing.assert_array_equal(i1.posterior_std, i0.posterior_std)
     np.testing.assert_array_equal(i1.spread_gram, i0.spread_gram)
-    assert s1.center.sharding.memory_kind == s0.center.sharding.memory_kind
+    assert s1.center.sharding.memory_kind == s0.center.sharding.memory_kind == "device"
     np.testing.assert_array_equal(np.asarray(s1.center), np.asarray(s0.center))
+    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "auto")
+    assert runtime.host_transfers() == "pageable" and runtime.pinned_host() is None
     monkeypatch.setattr(runtime, "HOST_TRANSFERS", "zero-copy")
     with pytest.raises(ValueError, match="HOST_TRANSFERS"):
         runtime.pinned_host()
