@@ -64,7 +64,8 @@ def jit_cycle(cycle, vehicle: Vehicle):
     Each host-device transfer costs ~0.1 ms on a GPU, as much as a step of the forecast, and an
     eager ``fold_in`` ~0.2 ms on the CPU, so the three host vectors and the cycle index go in as
     one array, and the command, the posterior spread, the prior spread and the Gram matrix come
-    back as one array; the diagnostic's small eigensolver then runs on the host
+    back as one array (on an accelerator written by the program straight to pinned host memory,
+    ``runtime.pinned_host``); the diagnostic's small eigensolver then runs on the host
     (``update.weakest_singular``). The forecast's positions stay on the device until a recorder
     asks for them.
     """
