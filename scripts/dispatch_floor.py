@@ -1,6 +1,8 @@
 """The floor under any EMPC cycle on this device: one jit call's round trip, as the closed loop
-makes it (a small host array in, a small array back), for a trivial computation and for the
-cycle's own signature (state pytree, input vector, key) with no work in it.
+makes it (a small host array in, a small array back), for a trivial computation, the same
+through pinned host memory (the input put there first, or the result written there by the
+program, as ``runtime.pinned_host`` does on a GPU), and for the cycle's own signature (state
+pytree, input vector, key) with no work in it.
 
     python scripts/dispatch_floor.py [--repeats 2000]
 
