@@ -88,7 +88,8 @@ def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
     """One row per E. The levers of ``empc-mj bench`` are the arguments: the forecast's grid and
     integrator, its dynamics (``ForecastSpec.dynamics``), loop unrolling, MJX's implementation
     (``impl``), the update's method, ``xla_defaults`` (XLA's default CPU options instead of
-    ``runtime.cpu_compiler_options``) and how the cycle's result comes back (``transfers``, ``runtime.pinned_host``)."""
+    ``runtime.cpu_compiler_options``) and how the cycle's result comes back (``transfers``,
+    ``runtime.pinned_host``)."""
     _check(ensembles, horizon, control_period, forecast_dt, repeats, unroll, threads)
     if transfers not in runtime.TRANSFER_KINDS:
         raise UserError(f"bench: transfers must be one of {', '.join(runtime.TRANSFER_KINDS)}, "
@@ -173,7 +174,7 @@ def print_table(rows: list[dict]) -> None:
           f"({rows[0]['steps']} steps, {rows[0]['integrator']} on MJX {rows[0]['impl']}, "
           f"{'dynamics ' + rows[0]['dynamics'] + ', ' if rows[0]['integrator'] == 'rk4' else ''}"
           f"unroll {rows[0]['unroll']}, update {rows[0]['update_method']}, "
-          f"{rows[0].get('transfers', 'pageable')} result transfer"
+          f"{rows[0]['transfers']} result transfer"
           f"{', XLA defaults' if rows[0]['xla_defaults'] else ''}), "
           f"native threads {rows[0]['native_threads']}")
     print(f"forecast error at the horizon vs the plant (C MuJoCo, "

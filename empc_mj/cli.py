@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from .errors import RunDiverged, UserError
-from .runtime import enable_compilation_cache, single_threaded_blas
+from .runtime import TRANSFER_KINDS, enable_compilation_cache, single_threaded_blas
 
 
 class _Parser(argparse.ArgumentParser):
@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--unroll", type=int, default=1, help="horizon periods per compiled loop step")
     b.add_argument("--xla-defaults", action="store_true",
                    help="XLA's default CPU options instead of the forecast's tuned ones")
-    b.add_argument("--transfers", choices=["auto", "pageable", "pinned"], default="auto",
+    b.add_argument("--transfers", choices=TRANSFER_KINDS, default="auto",
                    help="the cycle's result transfer: through pinned host memory (auto: on a GPU) "
                         "or a plain device array")
     b.add_argument("--repeats", type=int, default=20)

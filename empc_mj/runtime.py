@@ -12,8 +12,8 @@ import jax
 from threadpoolctl import threadpool_limits
 
 XLA_CPU_TUNING = True   # False: XLA's default CPU options (``empc-mj bench --xla-defaults``)
-HOST_TRANSFERS = "auto"   # the cycle's result transfer: "auto", "pageable" or "pinned" (``pinned_host``)
 TRANSFER_KINDS = ("auto", "pageable", "pinned")
+HOST_TRANSFERS = "auto"   # how the cycle's result comes back: one of TRANSFER_KINDS (``pinned_host``)
 
 
 def enable_compilation_cache() -> None:

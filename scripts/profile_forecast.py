@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     p.add_argument("--forecast-dt", type=float, default=0.125)
     p.add_argument("--cycle", action="store_true", help="trace the whole EMPC cycle")
     p.add_argument("--update-method", choices=["svd", "gram"], default="svd")
-    p.add_argument("--transfers", choices=["auto", "pageable", "pinned"], default="auto",
+    p.add_argument("--transfers", choices=runtime.TRANSFER_KINDS, default="auto",
                    help="the cycle's result transfer (runtime.HOST_TRANSFERS)")
     p.add_argument("--calls", type=int, default=5, help="calls traced")
     p.add_argument("--top", type=int, default=25)

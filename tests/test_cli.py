@@ -160,6 +160,7 @@ def test_single_threaded_blas_limits_and_restores():
     (["bench", "forecast", "--unroll", "0", "--repeats", "0"], "repeats must be >= 1, got 0; unroll"),
     (["bench", "forecast", "--threads", "0"], "threads must be >= 1, got 0"),
     (["bench", "forecast", "--impl", "warp", "-E", "2"], "use integrator 'mjx'"),
+    (["bench", "forecast", "--transfers", "zero-copy"], "invalid choice: 'zero-copy'"),
 ])
 def test_bad_input_one_line_exit_2(args, needle, bad_models, capsys, tmp_path):
     args = [a.replace("{bad}", str(bad_models)) for a in args]

@@ -268,12 +268,22 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
     qpos, qvel = state_to_free_joint(X0)
     goal = np.zeros(12)
     goal[:3] = X0[:3] + 1.0
-    out = {}
+    out, placed = {}, []
+    real_jit = C.jit
+
+    def recording_jit(fn, **kwargs):                   # where jit_cycle puts the cycle's result
+        placed.append(kwargs.get("out_shardings"))
+        return real_jit(fn, **kwargs)
+    monkeypatch.setattr(C, "jit", recording_jit)
     for kind in ("pageable", "pinned"):
         monkeypatch.setattr(runtime, "HOST_TRANSFERS", kind)
         ctl = C.EMPC(vehicle, spec, params)
         out[kind] = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(3), 2)
     assert runtime.pinned_host().memory_kind == "pinned_host"
+    # The pinned cycle was compiled here (its cache key differs) with its result in pinned host
+    # memory and the state and diagnostics in device memory.
+    kinds = [tuple(s.memory_kind for s in shard) for shard in placed if shard is not None]
+    assert kinds == [("pinned_host", "device", "device")]
     (c0, s0, i0), (c1, s1, i1) = out["pageable"], out["pinned"]
     np.testing.assert_array_equal(c1, c0)
     np.testing.assert_array_equal(i1.posterior_std, i0.posterior_std)
