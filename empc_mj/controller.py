@@ -37,13 +37,14 @@ class EMPCParams:
 class EMPCState(NamedTuple):
     center: jax.Array   # (nu,) mean of the next first-guess ensemble (the applied command)
     sigma: jax.Array    # () prior spread, in units of the vehicle's perturbation basis
+    # (NumPy between cycles: jit_cycle carries the state through the host with the command)
 
 
 class CycleInfo(NamedTuple):
     posterior_std: object        # (nu,) spread of the posterior ensemble (NumPy, from jit_cycle)
     prior_sigma: object          # () the spread the prior was drawn with (NumPy, from jit_cycle)
     forecast_pos: jax.Array      # (E, 3) members' positions at the horizon (left on the device)
-    forecast_mean: jax.Array     # (12,) ensemble-mean terminal state (left on the device)
+    forecast_mean: object        # (12,) ensemble-mean terminal state (NumPy, from jit_cycle)
     spread_gram: object = None   # (12, 12) S^T S of the whitened forecast spread (NumPy)
     weakest_singular: object = None  # float, k-th whitened singular value (k = perturbed
                                  # directions, 4): the weakest one's spread in units of rho
@@ -57,49 +58,90 @@ def jit_cycle(cycle, vehicle: Vehicle):
     """Compile ``cycle(state, qpos, qvel, goal, key) -> (ctrl, state, info)``, where the cycle
     fills ``info.spread_gram`` and leaves ``weakest_singular`` unset. Returns
     ``call(state, qpos, qvel, goal, key, index=0) -> (ctrl (nu,), state, info)``: the cycle runs
-    with ``jax.random.fold_in(key, index)`` (folded on the device), and ``ctrl`` and what the
-    closed loop reads of ``info`` every cycle (posterior_std, prior_sigma, spread_gram,
-    weakest_singular) come back as NumPy values.
+    with ``jax.random.fold_in(key, index)`` (folded on the device); ``ctrl``, the new state and
+    what the closed loop reads of ``info`` every cycle come back as NumPy values, and only
+    ``info.forecast_pos`` stays on the device until a recorder asks for it.
 
-    Each host-device transfer costs ~0.1 ms on a GPU, as much as a step of the forecast, and an
-    eager ``fold_in`` ~0.2 ms on the CPU, so the three host vectors and the cycle index go in as
-    one array, and the command, the posterior spread, the prior spread and the Gram matrix come
-    back as one array (on an accelerator written by the program straight to pinned host memory,
-    ``runtime.pinned_host``); the diagnostic's small eigensolver then runs on the host
-    (``update.weakest_singular``). The forecast's positions stay on the device until a recorder
-    asks for them.
+    Each array a jit call takes or returns costs the host a fixed price on a GPU (~0.1 ms a
+    transfer, tens of microseconds a buffer: BENCHMARKS.md, "the floor"), as much as a step of
+    the forecast, and an eager ``fold_in`` ~0.2 ms on the CPU. So the call takes one host
+    vector, of uint32 words: qpos, qvel, the goal, the cycle index and the state's leaves as
+    floats bit-cast into it, then the key's data; and returns one vector (on an accelerator
+    written by the program straight to pinned host memory, ``runtime.pinned_host``) with the
+    command, the spreads, the Gram matrix, the forecast mean and the new state, beside the
+    forecast's positions. The state round-trips through the host bit for bit; the diagnostic's
+    small eigensolver runs on the host (``update.weakest_singular``).
     """
     nq, nv, nu = vehicle.model.nq, vehicle.model.nv, vehicle.nu
     k = vehicle.perturbation.shape[1]
-    pinned = pinned_host()           # None: a plain device result (runtime.HOST_TRANSFERS)
-
-    def packed(state, x, key):
-        key = jax.random.fold_in(key, x[-1].astype(jnp.uint32))
-        ctrl, new_state, info = cycle(state, x[:nq], x[nq:nq + nv], x[nq + nv:-1], key)
-        to_host = jnp.concatenate([ctrl, info.posterior_std, jnp.ravel(info.prior_sigma),
-                                   jnp.ravel(info.spread_gram)])   # (nu + nu + 1 + O*O,)
-        return to_host, new_state, info._replace(posterior_std=None, prior_sigma=None,
-                                                 spread_gram=None)
-
     dtype = np.dtype(jnp.result_type(float))
-    if pinned is None:
-        compiled = jit(packed)
-    else:   # the program writes the result to pinned host memory; the rest stays on the device
-        on_device = pinned.with_memory_kind("device")
-        compiled = jit(packed, out_shardings=(pinned, on_device, on_device))
+    words = dtype.itemsize // 4                 # uint32 words per float (1, or 2 under x64)
+    pinned = pinned_host()           # None: a plain device result (runtime.HOST_TRANSFERS)
+    compiled: dict = {}              # per layout of the input vector (state, goal, key)
+    last_key: list = [None, None]    # (key, its data): the closed loop passes one key throughout
+
+    def build(treedef, shapes, n_goal, key_impl):
+        """(the compiled call, the sizes of the result's parts, known once it is traced)."""
+        sizes = [int(np.prod(sh, dtype=int)) for sh in shapes]
+        parts: list = []
+        n_float = nq + nv + n_goal + 1 + sum(sizes)
+
+        def packed(u):                                       # (n_float * words + key words,)
+            f = u[:n_float * words]
+            f = jax.lax.bitcast_convert_type(f.reshape(-1, words) if words > 1 else f, dtype)
+            qpos, qvel, goal = f[:nq], f[nq:nq + nv], f[nq + nv:nq + nv + n_goal]
+            index = f[nq + nv + n_goal].astype(jnp.uint32)
+            at = np.cumsum([nq + nv + n_goal + 1] + sizes)
+            state = treedef.unflatten([f[a:a + n].reshape(sh)
+                                       for a, n, sh in zip(at, sizes, shapes)])
+            key = u[n_float * words:]
+            key = key if key_impl is None else jax.random.wrap_key_data(key, impl=key_impl)
+            ctrl, new_state, info = cycle(state, qpos, qvel, goal, jax.random.fold_in(key, index))
+            new_leaves, new_def = jax.tree_util.tree_flatten(new_state)
+            if new_def != treedef or [leaf.shape for leaf in new_leaves] != list(shapes):
+                raise ValueError(f"the cycle's new state {new_def} differs from its state "
+                                 f"{treedef}")
+            back = [jnp.ravel(a).astype(dtype) for a in (ctrl, info.posterior_std,
+                                                         info.prior_sigma, info.forecast_mean,
+                                                         info.spread_gram, *new_leaves)]
+            parts[:] = [a.size for a in back]
+            return jnp.concatenate(back), info.forecast_pos
+
+        if pinned is None:
+            return jit(packed), parts
+        # the program writes the result to pinned host memory; the positions stay on the device
+        return jit(packed, out_shardings=(pinned, pinned.with_memory_kind("device"))), parts
 
     def call(state, qpos, qvel, goal, key, index: int = 0):
         if not 0 <= index < MAX_CYCLE_INDEX:
             raise ValueError(f"cycle index must be in [0, {MAX_CYCLE_INDEX}), got {index}")
-        x = np.concatenate([np.ravel(qpos), np.ravel(qvel), np.ravel(goal), [index]]).astype(dtype)
-        to_host, new_state, info = compiled(state, x, key)
-        to_host = np.asarray(to_host, dtype=float)                      # the one transfer back
-        ctrl, post_std, prior_sigma = to_host[:nu], to_host[nu:2 * nu], to_host[2 * nu]
-        O = int(round(np.sqrt(to_host.size - 2 * nu - 1)))
-        gram = to_host[2 * nu + 1:].reshape(O, O)
-        info = info._replace(posterior_std=post_std, prior_sigma=prior_sigma, spread_gram=gram,
-                             weakest_singular=weakest_singular(gram, k))
-        return ctrl, new_state, info
+        leaves, treedef = jax.tree_util.tree_flatten(state)
+        leaves = [np.asarray(leaf, dtype) for leaf in leaves]
+        if last_key[0] is not key:                   # key_data is an eager device call
+            typed = jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+            data = jax.random.key_data(key) if typed else key
+            impl = jax.random.key_impl(key) if typed else None
+            last_key[:] = key, (np.asarray(data, np.uint32).ravel(), impl)
+        key_words, impl = last_key[1]
+        goal = np.ravel(goal)
+        layout = (treedef, tuple(leaf.shape for leaf in leaves), goal.size, impl)
+        if layout not in compiled:
+            compiled[layout] = build(*layout)
+        floats = np.concatenate([np.ravel(qpos), np.ravel(qvel), goal, [index],
+                                 *(np.ravel(leaf) for leaf in leaves)]).astype(dtype)
+        fn, parts = compiled[layout]
+        to_host, forecast_pos = fn(np.concatenate([floats.view(np.uint32), key_words]))
+        to_host = np.asarray(to_host)                                   # the one transfer back
+        at = np.cumsum([0, *parts])
+        part = [to_host[a:b] for a, b in zip(at[:-1], at[1:])]
+        new_state = treedef.unflatten([p.reshape(leaf.shape)
+                                       for p, leaf in zip(part[5:], leaves)])
+        O = int(round(np.sqrt(part[4].size)))
+        gram = part[4].astype(float).reshape(O, O)
+        info = CycleInfo(posterior_std=part[1].astype(float), prior_sigma=float(part[2][0]),
+                         forecast_pos=forecast_pos, forecast_mean=part[3].astype(float),
+                         spread_gram=gram, weakest_singular=weakest_singular(gram, k))
+        return part[0].astype(float), new_state, info
     return call
 
 
@@ -118,9 +160,9 @@ class EMPC:
         self._cycle = _CACHE[key]
 
     def init(self) -> EMPCState:
-        dtype = jnp.result_type(float)
-        return EMPCState(center=jnp.asarray(self.vehicle.trim, dtype),
-                         sigma=jnp.asarray(self.params.spread.sigma0, dtype))
+        dtype = jnp.result_type(float)     # host arrays: the state travels in the call's vector
+        return EMPCState(center=np.asarray(self.vehicle.trim, dtype),
+                         sigma=np.asarray(self.params.spread.sigma0, dtype))
 
     def _build_cycle(self):
         forecast = make_forecast(self.vehicle, self.spec)

@@ -2,7 +2,9 @@
 makes it (a small host array in, a small array back), for a trivial computation, the same
 through pinned host memory (the input put there first, or the result written there by the
 program, as ``runtime.pinned_host`` does on a GPU), and for the cycle's own signature (state
-pytree, input vector, key) with no work in it.
+pytree, input vector, key) with no work in it: as ``controller.jit_cycle`` calls it now (four
+buffers in, five out, the result pinned) and packed to one uint32 vector in (floats, state and
+key data bit-cast into it) and one or two arrays out, which says what each buffer costs.
 
     python scripts/dispatch_floor.py [--repeats 2000]
 
@@ -59,6 +61,19 @@ def main(argv=None) -> int:
         return out, (s[0] + 1.0, s[1]), v[:3]
     cycle = jax.jit(cycle_like)
     one_out = jax.jit(lambda s, v, k: cycle_like(s, v, k)[0])
+
+    def cycle_now(s, v, k):                         # as jit_cycle's: 4 buffers in, 5 out
+        out, s, pos = cycle_like(s, v, k)
+        return out, s, (pos, v[:2])                 # result, new state, two forecast outputs
+    pinned_cycle = jax.jit(cycle_now, out_shardings=(pinned, on_device, on_device))
+
+    def packed(u):                                  # one uint32 vector in: floats + key data
+        v = jax.lax.bitcast_convert_type(u[:-2], jnp.float32)
+        out, _, pos = cycle_like((v[:4], v[4]), v, jax.random.wrap_key_data(u[-2:]))
+        return out, jnp.concatenate([pos, v[:2]])   # result, forecast outputs in one array
+    packed_one = jax.jit(lambda u: packed(u)[0], out_shardings=pinned)
+    packed_two = jax.jit(packed, out_shardings=(pinned, on_device))
+    u = np.concatenate([x.view(np.uint32), np.asarray(jax.random.key_data(typed_key))])
     rows = {
         "dispatch only (device array in, no wait)": lambda: add(dev),
         "dispatch + wait (device array in)": lambda: add(dev).block_until_ready(),
@@ -73,6 +88,12 @@ def main(argv=None) -> int:
         "cycle signature, one output": lambda: np.asarray(one_out(state, x, typed_key)),
         "cycle signature, input already on device": lambda: np.asarray(
             cycle(state, dev, typed_key)[0]),
+        "cycle signature, 4 in, 5 out, result pinned": lambda: np.asarray(
+            pinned_cycle(state, x, typed_key)[0]),
+        "one uint32 vector in (state, key inside), result pinned": lambda: np.asarray(
+            packed_one(u)),
+        "one vector in, result pinned + one device array": lambda: np.asarray(
+            packed_two(u)[0]),
     }
     print(f"machine: {machine()}")
     for name, fn in rows.items():

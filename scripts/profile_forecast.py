@@ -34,8 +34,9 @@ from empc_mj.model import DEFAULT_MODEL, analyse
 from empc_mj.runtime import jit, single_threaded_blas
 from empc_mj.state import state_to_free_joint
 
+CALL = "empc_mj_traced_call"   # the host span of one traced call, dispatch to result ready
 HOST = ("Thunk", "$", "Pjit", "Common", "Slinky", "DevicePut", "Execute", "PjRt", "cu", "Stream",
-        "Buffer", "Transfer", "Tpu", "Host", "Memcpy", "Py")
+        "Buffer", "Transfer", "Tpu", "Host", "Memcpy", "Py", CALL)
 
 
 def main(argv=None) -> int:
@@ -74,7 +75,8 @@ def main(argv=None) -> int:
         trace_dir = tempfile.mkdtemp(prefix="empc-mj-trace-")
         jax.profiler.start_trace(trace_dir)
         for _ in range(a.calls):
-            run()
+            with jax.profiler.TraceAnnotation(CALL):
+                run()
         jax.profiler.stop_trace()
     hlo = "" if a.cycle else fc.lower(qpos, qvel, U).compile().as_text()
     stage = {}
@@ -105,6 +107,7 @@ def main(argv=None) -> int:
     lines += ["", f"top {a.top} operations [us per call, calls per call]:"]
     lines += [f"  {us:10.0f}  x{count[name]:<5.0f} {name[:60]:60s} {stage.get(name, '')}"
               for name, us in total.most_common(a.top)]
+    lines += ["", *timeline(events)]
     text = "\n".join(lines)
     print(text)
     if a.out:
@@ -113,6 +116,48 @@ def main(argv=None) -> int:
         if hlo:
             Path(a.out + ".hlo").write_text(hlo)
     return 0
+
+
+def timeline(events) -> list[str]:
+    """Who waits for whom in one call: the host's span against the device's kernels.
+
+    Per traced call (medians): the call's wall span on the host; when the device's first
+    operation starts after the call began; the device's span (first start to last end), its
+    busy time (union of operation intervals) and so its idle time inside the span; and how long
+    the host still takes after the last device operation ends. A device idle for much of its
+    span is waiting for the host to launch work; a busy one is the chain of kernels itself.
+    """
+    names = {(e["pid"], e.get("tid")): e["args"]["name"] for e in events
+             if e.get("ph") == "M" and e.get("name") in ("process_name", "thread_name")}
+    device = {e["pid"] for e in events if e.get("ph") == "M" and e.get("name") == "process_name"
+              and e["args"]["name"].startswith("/device:")}
+    ops = sorted((e["ts"], e["ts"] + e["dur"]) for e in events if e.get("ph") == "X"
+                 and e["pid"] in device and "stream" in names.get((e["pid"], e.get("tid")),
+                                                                  "").lower())
+    calls = sorted((e["ts"], e["ts"] + e["dur"]) for e in events
+                   if e.get("ph") == "X" and e["name"] == CALL)
+    if not ops or not calls:
+        return ["timeline: no device streams in the trace (CPU)"]
+    rows = collections.defaultdict(list)
+    for t0, t1 in calls:
+        mine = [(s, e) for s, e in ops if t0 <= s < t1]
+        if not mine:
+            continue
+        busy, end = 0.0, mine[0][0]
+        for s, e in mine:                        # union of intervals, sorted by start
+            busy += max(0.0, e - max(s, end))
+            end = max(end, e)
+        span = end - mine[0][0]
+        for k, v in (("host span", t1 - t0), ("first device op after", mine[0][0] - t0),
+                     ("device span", span), ("device busy", busy), ("device idle", span - busy),
+                     ("host after last device op", t1 - end), ("device operations", len(mine))):
+            rows[k].append(v)
+    threads = sorted({names.get((e["pid"], e.get("tid")), "?") for e in events
+                      if e.get("ph") == "X" and e["pid"] in device})
+    out = [f"timeline, medians over {len(rows['host span'])} traced calls [us]"
+           f" (device threads: {', '.join(threads)[:200]}):"]
+    out += [f"  {statistics.median(v):10.1f}  {k}" for k, v in rows.items()]
+    return out
 
 
 if __name__ == "__main__":

@@ -245,13 +245,30 @@ def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
     goal = np.zeros(12)
     goal[:3] = X0[:3] + 1.0
     st, key = ctl.init(), jax.random.key(11)
-    ctrl, _, info = ctl.step(st, qpos, qvel, goal, key, 7)
-    ref_ctrl, _, ref = jax.jit(ctl._build_cycle())(st, qpos, qvel, goal, jax.random.fold_in(key, 7))
+    ctrl, new, info = ctl.step(st, qpos, qvel, goal, key, 7)
+    ref_ctrl, ref_new, ref = jax.jit(ctl._build_cycle())(st, qpos, qvel, goal,
+                                                         jax.random.fold_in(key, 7))
     np.testing.assert_allclose(ctrl, ref_ctrl, atol=1e-6)
     assert isinstance(info.posterior_std, np.ndarray) and info.posterior_std.shape == (4,)
     # A spread of ~1e-3 N among ~5 N commands: float32 resolves it to ~5e-7 N.
     np.testing.assert_allclose(info.posterior_std, ref.posterior_std, atol=2e-6)
     assert info.prior_sigma == pytest.approx(float(st.sigma), rel=1e-6)
+    # The new state and the forecast's summary travel through the one host vector (bit-cast
+    # floats): host arrays of the compute dtype, equal to the pure cycle's.
+    for got, want in ((new.center, ref_new.center), (new.sigma, ref_new.sigma)):
+        assert isinstance(got, np.ndarray) and got.dtype == np.float32
+        np.testing.assert_allclose(got, want, rtol=1e-6)
+    np.testing.assert_allclose(info.forecast_mean, ref.forecast_mean, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(info.forecast_pos), ref.forecast_pos, atol=1e-6)
+    np.testing.assert_allclose(info.spread_gram, ref.spread_gram, rtol=1e-4,
+                               atol=1e-6 * np.abs(ref.spread_gram).max())
+    # A raw uint32 key holds the same bits as the typed one: the same cycle.
+    np.testing.assert_array_equal(ctl.step(st, qpos, qvel, goal, jax.random.PRNGKey(11), 7)[0],
+                                  ctrl)
+    # The returned state feeds the next cycle as it is.
+    again = ctl.step(new, qpos, qvel, goal, key, 8)
+    ref_again = jax.jit(ctl._build_cycle())(new, qpos, qvel, goal, jax.random.fold_in(key, 8))
+    np.testing.assert_allclose(again[0], ref_again[0], atol=1e-6)
     assert not np.allclose(ctl.step(st, qpos, qvel, goal, key, 8)[0], ctrl, atol=1e-9)
     with pytest.raises(ValueError, match="cycle index"):
         ctl.step(st, qpos, qvel, goal, key, C.MAX_CYCLE_INDEX)
@@ -260,8 +277,8 @@ def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
 def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
     """The cycle's result written to pinned host memory (``runtime.HOST_TRANSFERS = "pinned"``,
     what "auto" picks on a GPU; the CPU backend runs it too) gives exactly what the plain
-    transfer gives: the same command, spreads and Gram matrix, and the state stays on the
-    device. "auto" is the plain transfer on the CPU."""
+    transfer gives: the same command, spreads, Gram matrix and state, and the forecast's
+    positions stay on the device. "auto" is the plain transfer on the CPU."""
     from empc_mj import runtime
     params = C.EMPCParams(ensemble=16)
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
@@ -281,15 +298,16 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
         out[kind] = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(3), 2)
     assert runtime.pinned_host().memory_kind == "pinned_host"
     # The pinned cycle was compiled here (its cache key differs) with its result in pinned host
-    # memory and the state and diagnostics in device memory.
+    # memory and the forecast's positions in device memory.
     kinds = [tuple(s.memory_kind for s in shard) for shard in placed if shard is not None]
-    assert kinds == [("pinned_host", "device", "device")]
+    assert kinds == [("pinned_host", "device")]
     (c0, s0, i0), (c1, s1, i1) = out["pageable"], out["pinned"]
     np.testing.assert_array_equal(c1, c0)
     np.testing.assert_array_equal(i1.posterior_std, i0.posterior_std)
     np.testing.assert_array_equal(i1.spread_gram, i0.spread_gram)
-    assert s1.center.sharding.memory_kind == s0.center.sharding.memory_kind == "device"
-    np.testing.assert_array_equal(np.asarray(s1.center), np.asarray(s0.center))
+    assert i1.forecast_pos.sharding.memory_kind == i0.forecast_pos.sharding.memory_kind == "device"
+    np.testing.assert_array_equal(np.asarray(i1.forecast_pos), np.asarray(i0.forecast_pos))
+    np.testing.assert_array_equal(s1.center, s0.center)
     monkeypatch.setattr(runtime, "HOST_TRANSFERS", "auto")
     assert runtime.host_transfers() == "pageable" and runtime.pinned_host() is None
     monkeypatch.setattr(runtime, "HOST_TRANSFERS", "zero-copy")

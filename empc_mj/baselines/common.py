@@ -198,9 +198,9 @@ class SamplingController:
         raise NotImplementedError
 
     def init(self) -> BaselineState:
-        dtype = jnp.result_type(float)
-        return BaselineState(center=jnp.asarray(self.vehicle.trim, dtype),
-                             sigma=jnp.asarray(self.params.spread.sigma0, dtype))
+        dtype = jnp.result_type(float)     # host arrays, as controller.EMPC.init
+        return BaselineState(center=np.asarray(self.vehicle.trim, dtype),
+                             sigma=np.asarray(self.params.spread.sigma0, dtype))
 
     def step(self, state: BaselineState, qpos, qvel, goal, key, index: int = 0):
         """One control cycle from the plant's qpos/qvel with ``fold_in(key, index)``; returns
