@@ -162,6 +162,7 @@ def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, mo
                      "forecast_s": t["forecast"], "forecast_ratio": t["forecast"] / t["native"],
                      "native_s": t["native"], "ratio": t["cycle"] / t["native"],
                      "native_threads": threads, **accuracy, "machine": machine(),
+                     "devices": len(jax.devices()),
                      "xla_flags": os.environ.get("XLA_FLAGS", "")})
     return rows
 

@@ -12,7 +12,8 @@ import sys
 from pathlib import Path
 
 from .errors import RunDiverged, UserError
-from .runtime import TRANSFER_KINDS, enable_compilation_cache, single_threaded_blas
+from .runtime import (TRANSFER_KINDS, enable_compilation_cache, single_threaded_blas,
+                      use_cpu_cores)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -197,6 +198,7 @@ def cmd_compare(args) -> int:
 def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        use_cpu_cores()
         enable_compilation_cache()
         with single_threaded_blas():
             return {"run": cmd_run, "bench": cmd_bench, "figures": cmd_figures,

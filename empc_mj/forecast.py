@@ -8,7 +8,9 @@ Each member's command is held for the whole horizon of N control periods; the fo
 (``dynamics.py``; default, ``integrator="rk4"``) or with ``mjx.step`` and the model's own integrator
 (``integrator="mjx"``), the latter on either of MJX's implementations (``impl``: JAX, or MuJoCo
 Warp with the optional ``warp`` extra). ``jax.vmap`` runs the members side by side, ``lax.scan``
-marches over the periods. The per-period states are returned, not only the terminal one, so that trajectory
+marches over the periods; on the CPU the members are split in equal shares over the cores as
+JAX devices (``runtime.member_mesh``, ``jax.shard_map``), since one compiled program runs on
+one core. The per-period states are returned, not only the terminal one, so that trajectory
 tracking (the paper's M^traj) can use the same rollouts.
 """
 
@@ -24,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from jax.sharding import PartitionSpec as P
 
 with contextlib.redirect_stdout(io.StringIO()):   # MJX prints a notice when warp is absent
     from mujoco import mjx
@@ -33,6 +36,7 @@ from .errors import UserError
 from .integrate import JointLayout, rk4_step
 from .model import Vehicle
 from .plant import steps_per_period
+from .runtime import member_mesh
 from .state import free_joint_to_state
 
 
@@ -168,17 +172,35 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         _, states = jax.lax.scan(period, carry0, None, length=spec.periods, unroll=spec.unroll)
         return states                                        # (N, 12)
 
+    def members(qpos, qvel, U, loop):                        # (E', nu) -> (E', N, 12)
+        one = lambda u: member(qpos, qvel, u, loop)          # noqa: E731
+        if jax.default_backend() == "cpu" and U.shape[0] > CPU_BATCH:
+            # XLA's CPU runtime was seen to stall (idle, never returning) on this forecast at
+            # E >= ~4000; batches of CPU_BATCH members run fine and no slower per member.
+            return jax.lax.map(one, U, batch_size=CPU_BATCH)
+        return jax.vmap(one)(U)
+
     def forecast(qpos, qvel, U):
         # float32 unless x64 is enabled; MuJoCo Warp computes in float32 only
         dtype = jnp.result_type(float) if data_rest is None else data_rest.qpos.dtype
         qpos, qvel, U = (jnp.asarray(a, dtype) for a in (qpos, qvel, U))
-        cpu = jax.default_backend() == "cpu"
-        loop = cpu and STAGE_LOOP_MIN_E <= U.shape[0] <= STAGE_LOOP_MAX_E
-        one = lambda u: member(qpos, qvel, u, loop)          # noqa: E731
-        if cpu and U.shape[0] > CPU_BATCH:
-            # XLA's CPU runtime was seen to stall (idle, never returning) on this forecast at
-            # E >= ~4000; batches of CPU_BATCH members run fine and no slower per member.
-            return jax.lax.map(one, U, batch_size=CPU_BATCH)  # (E, N, 12)
-        return jax.vmap(one)(U)                              # (E, N, 12)
+        E = U.shape[0]
+        loop = jax.default_backend() == "cpu" and STAGE_LOOP_MIN_E <= E <= STAGE_LOOP_MAX_E
+        mesh = member_mesh(E) if spec.impl == "jax" else None
+        if mesh is None:
+            return members(qpos, qvel, U, loop)              # (E, N, 12)
+        # One share of the members per CPU device (the host's cores, runtime.use_cpu_cores),
+        # padded with copies of member 0 to equal shares; members are independent.
+        pad = -E % mesh.size
+        U = jnp.concatenate([U, jnp.broadcast_to(U[:1], (pad, U.shape[1]))]) if pad else U
+        # (check_vma=False: the initial state is the same on every device, the members'
+        # states differ; nothing inside communicates, so there is nothing to check.)
+        split = jax.shard_map(lambda q, v, u: members(q, v, u, loop), mesh=mesh,
+                              in_specs=(P(), P(), P("members")), out_specs=P("members"),
+                              check_vma=False)
+        # The states gathered to every device in one step: what follows (the update, a
+        # few reductions over E) then runs whole on each, with no further exchanges.
+        replicated = jax.sharding.NamedSharding(mesh, P())
+        return jax.lax.with_sharding_constraint(split(qpos, qvel, U)[:E], replicated)
 
     return forecast

@@ -40,7 +40,8 @@ def provenance(vehicle) -> dict:
     import jax
     import mujoco
     return {"empc_mj": __version__, "mujoco": mujoco.__version__, "jax": jax.__version__,
-            "jax_backend": jax.default_backend(), "python": platform.python_version(),
+            "jax_backend": jax.default_backend(), "jax_devices": len(jax.devices()),
+            "python": platform.python_version(),
             "machine": platform.machine(), "model_sha256": vehicle.sha256,
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 

@@ -1,6 +1,7 @@
 """How the package's compiled code runs: XLA options for everything that runs the forecast
-(``jit``), and the process-wide settings the command line applies at its edge (the persistent
-compilation cache, single-threaded BLAS)."""
+(``jit``), where the members run (``member_mesh``) and the process-wide settings the command
+line applies at its edge (the host's cores as CPU devices, the persistent compilation cache,
+single-threaded BLAS)."""
 
 from __future__ import annotations
 
@@ -9,11 +10,54 @@ from pathlib import Path
 from typing import Callable
 
 import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from threadpoolctl import threadpool_limits
+
+from .errors import UserError
 
 XLA_CPU_TUNING = True   # False: XLA's default CPU options (``empc-mj bench --xla-defaults``)
 TRANSFER_KINDS = ("auto", "pageable", "pinned")
 HOST_TRANSFERS = "auto"   # how the cycle's result comes back: one of TRANSFER_KINDS (``pinned_host``)
+
+
+# Fewer members a device and the split costs more than it saves: on 2 cores the forecast took
+# 3.4 ms split against 3.1 ms on one device at E = 64, and 2.7 against 5.0 ms at E = 96.
+MIN_MEMBERS_PER_DEVICE = 48
+
+
+def use_cpu_cores(count: int | None = None) -> int:
+    """Expose the host's cores as ``count`` JAX CPU devices (default: $EMPC_MJ_CPU_DEVICES, else
+    the cores this process may use), over which the CPU forecast splits its members
+    (``member_mesh``). XLA runs one compiled program on one core; with the members split over
+    two devices the 2-core forecast at E = 1024 ran 2.1x faster. It must run before JAX's
+    first computation (the command line and the test suite call it first); later it changes
+    nothing. Returns the number of CPU devices in effect."""
+    if count is None:
+        text = os.environ.get("EMPC_MJ_CPU_DEVICES", "")
+        count = int(text) if text.strip().isdigit() else len(os.sched_getaffinity(0))
+        if text and (not text.strip().isdigit() or count < 1):
+            raise UserError(f"EMPC_MJ_CPU_DEVICES must be a whole number >= 1, got {text!r}")
+    if count < 1:
+        raise ValueError(f"CPU device count must be >= 1, got {count}")
+    try:
+        jax.config.update("jax_num_cpu_devices", count)
+    except RuntimeError:   # the backends are up already: keep the devices they have
+        pass
+    return len(jax.devices("cpu"))
+
+
+def member_mesh(ensemble: int):
+    """The mesh the forecast splits its E members over (padded to a multiple of its size), or
+    None for one device: all of the CPU backend's devices when there are several and E gives
+    each at least MIN_MEMBERS_PER_DEVICE. Always all of them, so that every part of a compiled
+    cycle (and the pinned result, ``pinned_host``) has one device set. Accelerators keep one
+    device: a GPU runs all members in each kernel."""
+    devices = jax.devices()
+    if (jax.default_backend() != "cpu" or len(devices) == 1
+            or ensemble < len(devices) * MIN_MEMBERS_PER_DEVICE):
+        return None
+    return Mesh(np.array(devices), ("members",))
 
 
 def enable_compilation_cache() -> None:
@@ -70,12 +114,16 @@ def pinned_host():
     """
     if host_transfers() == "pageable":
         return None
-    return jax.sharding.SingleDeviceSharding(jax.devices()[0], memory_kind="pinned_host")
+    devices = jax.devices()
+    if jax.default_backend() == "cpu" and len(devices) > 1:   # the cycle spans them (member_mesh)
+        return NamedSharding(Mesh(np.array(devices), ("members",)), PartitionSpec(),
+                             memory_kind="pinned_host")
+    return jax.sharding.SingleDeviceSharding(devices[0], memory_kind="pinned_host")
 
 
 def jit_key() -> tuple:
     """What ``jit`` adds to a compiled function's identity (for caches of compiled cycles)."""
-    return tuple(sorted(cpu_compiler_options().items())) + (host_transfers(),)
+    return tuple(sorted(cpu_compiler_options().items())) + (host_transfers(), len(jax.devices()))
 
 
 def jit(fn: Callable, **kwargs) -> Callable:

@@ -14,6 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
+from empc_mj import runtime
 from empc_mj.bench import bench_forecast, print_table
 
 LEVERS = {
@@ -47,6 +48,7 @@ def main(argv=None) -> int:
     p.add_argument("--ensembles", type=int, nargs="+", default=[16, 1024, 16384])
     p.add_argument("--repeats", type=int, default=20)
     a = p.parse_args(argv)
+    runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with out.open("w") as f:

@@ -52,6 +52,7 @@ def main(argv=None) -> int:
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--out", help="prefix for PREFIX.txt and PREFIX.hlo")
     a = p.parse_args(argv)
+    runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
     vehicle = analyse(DEFAULT_MODEL)
     spec = ForecastSpec(0.25, 4, a.forecast_dt, dynamics=a.dynamics)
     fc = jit(make_forecast(vehicle, spec))

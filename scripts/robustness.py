@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 
+from empc_mj import runtime
 from empc_mj.metrics import compute_metrics
 from empc_mj.scenarios import default_config
 from empc_mj.simulate import simulate
@@ -46,6 +47,7 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=JSON")
     p.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
+    runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
     changes = {k: json.loads(v) for k, _, v in (s.partition("=") for s in a.set)}
     rows = run_seeds(a.scenario, a.seeds, a.duration, **changes)
     cols = ("seed", "status", "waypoints_reached", "laps_completed", "cross_track_rms_m",

@@ -16,6 +16,7 @@ from pathlib import Path
 from matplotlib.figure import Figure
 from matplotlib.ticker import LogLocator, NullFormatter, StrMethodFormatter
 
+from empc_mj import runtime
 from empc_mj.bench import bench_forecast
 
 
@@ -30,6 +31,7 @@ def main(argv=None) -> int:
     p.add_argument("--forecast-dt", type=float, default=0.125, help="forecast RK4 step, s")
     p.add_argument("--replot", action="store_true", help="plot PREFIX.jsonl without measuring")
     a = p.parse_args(argv)
+    runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if a.replot:

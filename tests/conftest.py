@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
-import jax
-import numpy as np
-import pytest
+import os
 
-from empc_mj.forecast import ForecastSpec, make_forecast
-from empc_mj.model import DEFAULT_MODEL, analyse
-from empc_mj.runtime import jit
+from empc_mj import runtime
+
+# As the command line does, before JAX's first computation: the cores as CPU devices, at least
+# two so that every machine runs the members-split forecast (runtime.member_mesh).
+runtime.use_cpu_cores(max(2, len(os.sched_getaffinity(0))))
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from empc_mj.forecast import ForecastSpec, make_forecast  # noqa: E402
+from empc_mj.model import DEFAULT_MODEL, analyse  # noqa: E402
+from empc_mj.runtime import jit  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -102,6 +102,8 @@ def test_bench_prints_rows_beside_native_mujoco(capsys):
         assert 0 < r["horizon_pos_err_m"] <= r["horizon_state_err"] < 1e-4
     assert runtime.XLA_CPU_TUNING and runtime.cpu_compiler_options()
     assert runtime.HOST_TRANSFERS == "auto"
+    import jax
+    assert all(r["devices"] == len(jax.devices()) >= 2 for r in rows)   # the cores (conftest)
 
 
 def test_bench_on_mujoco_warp_prints_json_only(capsys):
@@ -170,6 +172,16 @@ def test_bad_input_one_line_exit_2(args, needle, bad_models, capsys, tmp_path):
     assert needle in err
     assert len(err.strip().splitlines()) == 1, err
     assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("value", ["two", "0", "-1"])
+def test_bad_cpu_device_count_is_one_line(value, monkeypatch, capsys):
+    """$EMPC_MJ_CPU_DEVICES (how many CPU devices the cores become) must be a whole number."""
+    monkeypatch.setenv("EMPC_MJ_CPU_DEVICES", value)
+    assert main(["list"]) == 2
+    err = capsys.readouterr().err
+    assert "EMPC_MJ_CPU_DEVICES must be a whole number >= 1" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
 def test_bad_input_from_the_shell(bad_models):

@@ -378,6 +378,28 @@ def test_cpu_batched_forecast_equals_vmap(vehicle, case, monkeypatch):
     np.testing.assert_allclose(batched, whole, rtol=1e-6, atol=1e-6)
 
 
+def test_members_split_over_cpu_devices_equal_one_device(vehicle, monkeypatch):
+    """On the CPU the forecast splits its members over the host's cores as JAX devices
+    (``runtime.use_cpu_cores``, which conftest calls as the command line does; at least two
+    here) in equal shares, padded; it equals the forecast on one device to float32 round-off.
+    Below MIN_MEMBERS_PER_DEVICE members a device, and on accelerators, one device runs all."""
+    from empc_mj import runtime
+    n = len(jax.devices())
+    assert n >= 2 and jax.default_backend() == "cpu"
+    E = n * runtime.MIN_MEMBERS_PER_DEVICE + 1                   # shares of 49 .., padded
+    assert runtime.member_mesh(E - 2) is None and runtime.member_mesh(E).size == n
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.25)
+    qpos, qvel = state_to_free_joint(X0)
+    U = vehicle.trim + 0.5 * np.random.default_rng(4).standard_normal((E, vehicle.nu))
+    split = runtime.jit(make_forecast(vehicle, spec))(qpos, qvel, U)
+    assert split.shape == (E, 4, 12) and len(split.sharding.device_set) == n
+    monkeypatch.setattr(runtime, "MIN_MEMBERS_PER_DEVICE", 10 ** 9)
+    assert runtime.member_mesh(E) is None
+    one = runtime.jit(make_forecast(vehicle, spec))(qpos, qvel, U)
+    assert len(one.sharding.device_set) == 1
+    np.testing.assert_allclose(np.asarray(split), np.asarray(one), rtol=1e-6, atol=2e-6)
+
+
 def test_forecast_fast_paths_give_the_reference_result(vehicle, case, rk4_forecast, monkeypatch):
     """The default forecast (lean dynamics, tuned XLA CPU options) against (a) ``mjx.forward``
     as its dynamics, (b) XLA's default CPU options and (c) the loop unrolled two periods at a
