@@ -26,6 +26,14 @@ HOST_TRANSFERS = "auto"   # how the cycle's result comes back: one of TRANSFER_K
 MIN_MEMBERS_PER_DEVICE = 48
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:        # macOS, Windows
+        return os.cpu_count() or 1
+
+
 def use_cpu_cores(count: int | None = None) -> int:
     """Expose the host's cores as ``count`` JAX CPU devices (default: $EMPC_MJ_CPU_DEVICES, else
     the cores this process may use), over which the CPU forecast splits its members
@@ -35,7 +43,7 @@ def use_cpu_cores(count: int | None = None) -> int:
     nothing. Returns the number of CPU devices in effect."""
     if count is None:
         text = os.environ.get("EMPC_MJ_CPU_DEVICES", "")
-        count = int(text) if text.strip().isdigit() else len(os.sched_getaffinity(0))
+        count = int(text) if text.strip().isdigit() else usable_cores()
         if text and (not text.strip().isdigit() or count < 1):
             raise UserError(f"EMPC_MJ_CPU_DEVICES must be a whole number >= 1, got {text!r}")
     if count < 1:

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import os
-
 from empc_mj import runtime
 
 # As the command line does, before JAX's first computation: the cores as CPU devices, at least
 # two so that every machine runs the members-split forecast (runtime.member_mesh).
-runtime.use_cpu_cores(max(2, len(os.sched_getaffinity(0))))
+runtime.use_cpu_cores(max(2, runtime.usable_cores()))
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402

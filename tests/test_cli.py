@@ -184,6 +184,18 @@ def test_bad_cpu_device_count_is_one_line(value, monkeypatch, capsys):
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
+def test_cpu_devices_are_fixed_once_jax_runs():
+    """After JAX's first computation the device count cannot change: ``use_cpu_cores`` keeps
+    what the backend has (the suite's, set in conftest) and says so in its return value."""
+    import jax
+
+    from empc_mj import runtime
+    have = len(jax.devices("cpu"))
+    assert runtime.use_cpu_cores(have + 3) == have >= 2
+    with pytest.raises(ValueError, match=">= 1"):
+        runtime.use_cpu_cores(0)
+
+
 def test_bad_input_from_the_shell(bad_models):
     """The installed entry point: exit status 2, one line on stderr, no traceback, nothing run."""
     proc = subprocess.run([sys.executable, "-m", "empc_mj.cli", "run", "climb", "--model",
