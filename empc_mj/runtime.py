@@ -38,14 +38,14 @@ def use_cpu_cores(count: int | None = None) -> int:
     """Expose the host's cores as ``count`` JAX CPU devices (default: $EMPC_MJ_CPU_DEVICES, else
     the cores this process may use), over which the CPU forecast splits its members
     (``member_mesh``). XLA runs one compiled program on one core; with the members split over
-    two devices the 2-core forecast at E = 1024 ran 2.1x faster. It must run before JAX's
+    two devices the 2-core forecast at E = 1024 ran about twice as fast. It must run before JAX's
     first computation (the command line and the test suite call it first); later it changes
     nothing. Returns the number of CPU devices in effect."""
     if count is None:
-        text = os.environ.get("EMPC_MJ_CPU_DEVICES", "")
-        count = int(text) if text.strip().isdigit() else usable_cores()
-        if text and (not text.strip().isdigit() or count < 1):
+        text = os.environ.get("EMPC_MJ_CPU_DEVICES", "").strip()
+        if text and not (text.isdigit() and int(text) >= 1):
             raise UserError(f"EMPC_MJ_CPU_DEVICES must be a whole number >= 1, got {text!r}")
+        count = int(text) if text else usable_cores()
     if count < 1:
         raise ValueError(f"CPU device count must be >= 1, got {count}")
     try:
