@@ -56,11 +56,12 @@ def main(argv=None) -> int:
             what, kw = LEVERS[name]
             kw = {"transfers": "pageable", **kw}   # as they were measured, before 'pinned'
             print(f"\n== {name}: {what}", flush=True)
-            rows = [dict(r, lever=name, lever_change=what)
-                    for r in bench_forecast(ensembles=a.ensembles, repeats=a.repeats, **kw)]
-            print_table(rows)
-            f.writelines(json.dumps(r) + "\n" for r in rows)
-            f.flush()
+            for E in a.ensembles:    # a row written as soon as it is measured: a run cut
+                rows = [dict(r, lever=name, lever_change=what)   # short keeps what it did
+                        for r in bench_forecast(ensembles=[E], repeats=a.repeats, **kw)]
+                print_table(rows)
+                f.writelines(json.dumps(r) + "\n" for r in rows)
+                f.flush()
     return 0
 
 
