@@ -61,11 +61,15 @@ def member_mesh(ensemble: int):
     each at least MIN_MEMBERS_PER_DEVICE. Always all of them, so that every part of a compiled
     cycle (and the pinned result, ``pinned_host``) has one device set. Accelerators keep one
     device: a GPU runs all members in each kernel."""
-    devices = jax.devices()
-    if (jax.default_backend() != "cpu" or len(devices) == 1
-            or ensemble < len(devices) * MIN_MEMBERS_PER_DEVICE):
+    n = len(jax.devices())
+    if jax.default_backend() != "cpu" or n == 1 or ensemble < n * MIN_MEMBERS_PER_DEVICE:
         return None
-    return Mesh(np.array(devices), ("members",))
+    return _all_devices()
+
+
+def _all_devices() -> Mesh:
+    """One mesh axis, "members", over every device of the default backend."""
+    return Mesh(np.array(jax.devices()), ("members",))
 
 
 def enable_compilation_cache() -> None:
@@ -122,11 +126,9 @@ def pinned_host():
     """
     if host_transfers() == "pageable":
         return None
-    devices = jax.devices()
-    if jax.default_backend() == "cpu" and len(devices) > 1:   # the cycle spans them (member_mesh)
-        return NamedSharding(Mesh(np.array(devices), ("members",)), PartitionSpec(),
-                             memory_kind="pinned_host")
-    return jax.sharding.SingleDeviceSharding(devices[0], memory_kind="pinned_host")
+    if jax.default_backend() == "cpu" and len(jax.devices()) > 1:   # the cycle spans them all
+        return NamedSharding(_all_devices(), PartitionSpec(), memory_kind="pinned_host")
+    return jax.sharding.SingleDeviceSharding(jax.devices()[0], memory_kind="pinned_host")
 
 
 def jit_key() -> tuple:

@@ -262,9 +262,15 @@ def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
     np.testing.assert_allclose(np.asarray(info.forecast_pos), ref.forecast_pos, atol=1e-6)
     np.testing.assert_allclose(info.spread_gram, ref.spread_gram, rtol=1e-4,
                                atol=1e-6 * np.abs(ref.spread_gram).max())
-    # A raw uint32 key holds the same bits as the typed one: the same cycle.
+    # A raw uint32 key holds the same bits as the typed one: the same cycle. Another key is
+    # another cycle (the key's data, read once per key object, is not kept from the last one).
     np.testing.assert_array_equal(ctl.step(st, qpos, qvel, goal, jax.random.PRNGKey(11), 7)[0],
                                   ctrl)
+    other = ctl.step(st, qpos, qvel, goal, jax.random.key(12), 7)[0]
+    ref_other = jax.jit(ctl._build_cycle())(st, qpos, qvel, goal,
+                                            jax.random.fold_in(jax.random.key(12), 7))[0]
+    np.testing.assert_allclose(other, ref_other, atol=1e-6)
+    assert not np.allclose(other, ctrl, atol=1e-9)
     # The returned state feeds the next cycle as it is.
     again = ctl.step(new, qpos, qvel, goal, key, 8)
     ref_again = jax.jit(ctl._build_cycle())(new, qpos, qvel, goal, jax.random.fold_in(key, 8))
@@ -393,6 +399,7 @@ def test_members_split_over_cpu_devices_equal_one_device(vehicle, monkeypatch):
     U = vehicle.trim + 0.5 * np.random.default_rng(4).standard_normal((E, vehicle.nu))
     split = runtime.jit(make_forecast(vehicle, spec))(qpos, qvel, U)
     assert split.shape == (E, 4, 12) and len(split.sharding.device_set) == n
+    assert split.sharding.is_fully_replicated      # gathered once, for the update on each device
     monkeypatch.setattr(runtime, "MIN_MEMBERS_PER_DEVICE", 10 ** 9)
     assert runtime.member_mesh(E) is None
     one = runtime.jit(make_forecast(vehicle, spec))(qpos, qvel, U)
