@@ -106,12 +106,22 @@ def cpu_compiler_options() -> dict:
 
 
 def host_transfers() -> str:
-    """``HOST_TRANSFERS`` resolved: "auto" is "pinned" on an accelerator, "pageable" on the CPU."""
+    """``HOST_TRANSFERS`` resolved: "auto" is "pinned" on an accelerator, "pageable" on the CPU
+    and under XLA's VMM allocator (``vmm_allocator``)."""
     if HOST_TRANSFERS not in TRANSFER_KINDS:
         raise ValueError(f"HOST_TRANSFERS must be one of {TRANSFER_KINDS}, got {HOST_TRANSFERS!r}")
     if HOST_TRANSFERS == "auto":
-        return "pageable" if jax.default_backend() == "cpu" else "pinned"
+        return "pageable" if jax.default_backend() == "cpu" or vmm_allocator() else "pinned"
     return HOST_TRANSFERS
+
+
+def vmm_allocator(environ=os.environ) -> bool:
+    """Whether XLA's GPU client runs on its VMM allocator: asked for directly, or forced by a
+    command-buffer update mode (``--xla_gpu_command_buffer_update_mode=SKIP_TEMP`` and kin). On an
+    H200 with jax 0.11.2 the cycle with its result in pinned host memory died there (SIGSEGV)
+    while the plain transfer ran, so "auto" transfers do not pin under it (BENCHMARKS.md)."""
+    return (environ.get("XLA_PYTHON_CLIENT_ALLOCATOR", "").strip().lower() == "vmm"
+            or "xla_gpu_command_buffer_update_mode" in environ.get("XLA_FLAGS", ""))
 
 
 def pinned_host():

@@ -33,6 +33,9 @@ LEVERS = {
     "pinned": ("dt250 + the cycle's result written to pinned host memory",
                dict(dynamics_kind="lean", update_method="gram", forecast_dt=0.25,
                     transfers="pinned")),
+    "pinned-unroll": ("pinned + horizon loop fully unrolled (one program, no device loop)",
+                      dict(dynamics_kind="lean", update_method="gram", forecast_dt=0.25,
+                           transfers="pinned", unroll=4)),
     # Not cumulative: MuJoCo Warp runs mjx.step, the model's own RK4, in place of the lean RK4.
     "warp": ("MJX impl warp (MuJoCo Warp): mjx.step with the model's RK4 at 0.25 s, Gram update",
              dict(integrator="mjx", impl="warp", update_method="gram", forecast_dt=0.25)),
@@ -49,6 +52,7 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=20)
     a = p.parse_args(argv)
     runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
+    runtime.enable_compilation_cache()   # a re-run (same flags) skips the compiles
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with out.open("w") as f:

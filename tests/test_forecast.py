@@ -321,6 +321,27 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
         runtime.pinned_host()
 
 
+def test_auto_transfers_do_not_pin_under_the_vmm_allocator(monkeypatch):
+    """XLA's VMM allocator (asked for, or forced by a command-buffer update mode) crashed the
+    pinned cycle on a GPU: "auto" resolves to the plain transfer there, to pinned elsewhere."""
+    from empc_mj import runtime
+    assert not runtime.vmm_allocator({})
+    assert not runtime.vmm_allocator({"XLA_FLAGS": "--xla_gpu_enable_command_buffer="})
+    assert runtime.vmm_allocator({"XLA_PYTHON_CLIENT_ALLOCATOR": " VMM "})
+    assert runtime.vmm_allocator(
+        {"XLA_FLAGS": "--xla_gpu_graph_min_graph_size=1 "
+                      "--xla_gpu_command_buffer_update_mode=SKIP_TEMP"})
+    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "auto")
+    monkeypatch.setattr(runtime.jax, "default_backend", lambda: "gpu")
+    monkeypatch.delenv("XLA_PYTHON_CLIENT_ALLOCATOR", raising=False)
+    monkeypatch.setenv("XLA_FLAGS", "")
+    assert runtime.host_transfers() == "pinned"
+    monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_command_buffer_update_mode=SKIP_TEMP")
+    assert runtime.host_transfers() == "pageable"
+    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "pinned")     # asked for: kept
+    assert runtime.host_transfers() == "pinned"
+
+
 def test_gram_update_path_gives_the_same_command(vehicle):
     """One EMPC cycle (float32, E = 16, from a tilted moving state toward a goal 1 m away) with
     the Gram fast path and with the SVD: commands within 1e-4 N of each other (float32 on the
