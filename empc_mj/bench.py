@@ -130,7 +130,7 @@ def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, mo
     fc = jit(make_forecast(vehicle, spec))            # one trace; compiled once per E
     accuracy = forecast_accuracy(vehicle, spec, fc)
     mj_model = forecast_model(vehicle, spec)
-    nstep = periods * spec.substeps
+    nstep = spec.steps
     threads = threads or os.cpu_count() or 1
     datas = [mujoco.MjData(mj_model) for _ in range(threads)]
     mujoco.mj_forward(mj_model, datas[0])

@@ -28,8 +28,10 @@ class RunConfig:
     duration: float = 100.0               # s of simulated flight
     control_period: float = 0.25          # s, delta T: one cycle, the plant's zero-order hold
     horizon_steps: int = 4                # N control periods in the forecast horizon
-    forecast_max_dt: float = 0.125        # s, the forecast's largest integrator step
-    forecast_integrator: str = "rk4"      # "rk4" (4th order, integrate.py) or "mjx" (mjx.step)
+    forecast_max_dt: float = 0.125        # s, the forecast's largest integrator step (longer
+                                          # than a period: one step spans whole periods)
+    forecast_integrator: str = "rk4"      # "rk4", "rk6" (4th / 6th order, integrate.py) or
+                                          # "mjx" (mjx.step, the model's integrator)
     forecast_impl: str = "jax"            # MJX implementation: "jax", or "warp" (MuJoCo Warp,
                                           # the optional extra; integrator "mjx" only)
     ensemble: int = 100                   # E members
@@ -96,9 +98,10 @@ class RunConfig:
         if not isinstance(self.controller_options, dict):
             bad("controller_options must be a JSON object")
         check_options(self)
-        if self.forecast_integrator not in ("rk4", "mjx"):
-            bad(f"forecast_integrator must be rk4 or mjx, got {self.forecast_integrator!r}")
-        from .forecast import IMPLS
+        from .forecast import IMPLS, INTEGRATORS
+        if self.forecast_integrator not in INTEGRATORS:
+            bad(f"forecast_integrator must be one of {', '.join(INTEGRATORS)}, "
+                f"got {self.forecast_integrator!r}")
         if self.forecast_impl not in IMPLS:
             bad(f"forecast_impl must be {' or '.join(IMPLS)}, got {self.forecast_impl!r}")
         if self.forecast_impl == "warp" and self.forecast_integrator != "mjx":

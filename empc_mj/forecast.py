@@ -4,14 +4,17 @@
     z_N = g(x_N, u_0)                                                  (performance projection)
 
 Each member's command is held for the whole horizon of N control periods; the forecast integrates
-``substeps`` steps per period, with the fourth-order RK4 of ``integrate.py`` over MJX's dynamics
-(``dynamics.py``; default, ``integrator="rk4"``) or with ``mjx.step`` and the model's own integrator
-(``integrator="mjx"``), the latter on either of MJX's implementations (``impl``: JAX, or MuJoCo
-Warp with the optional ``warp`` extra). ``jax.vmap`` runs the members side by side, ``lax.scan``
-marches over the periods; on the CPU the members are split in equal shares over the cores as
-JAX devices (``runtime.member_mesh``, ``jax.shard_map``), since one compiled program runs on
-one core. The per-period states are returned, not only the terminal one, so that trajectory
-tracking (the paper's M^traj) can use the same rollouts.
+``substeps`` steps per period, with an explicit Runge-Kutta method of ``integrate.py`` over MJX's
+dynamics (``dynamics.py``; ``integrator="rk4"``, the default, or the sixth-order ``"rk6"``) or
+with ``mjx.step`` and the model's own integrator (``integrator="mjx"``), the latter on either of
+MJX's implementations (``impl``: JAX, or MuJoCo Warp with the optional ``warp`` extra). A step
+longer than the control period (``max_dt``) spans whole periods (``ForecastSpec``), and the
+states are then kept at the step ends only. ``jax.vmap`` runs the members side by side,
+``lax.scan`` marches over the periods (or the steps that span them); on the CPU the members are
+split in equal shares over the cores as JAX devices (``runtime.member_mesh``,
+``jax.shard_map``), since one compiled program runs on one core. The per-period states are
+returned, not only the terminal one, so that trajectory tracking (the paper's M^traj) can use
+the same rollouts (it needs ``max_dt`` of at most a period).
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ with contextlib.redirect_stdout(io.StringIO()):   # MJX prints a notice when war
 
 from .dynamics import make_qacc
 from .errors import UserError
-from .integrate import JointLayout, rk4_step
+from .integrate import TABLEAUS, JointLayout, rk_step
 from .model import Vehicle
 from .plant import steps_per_period
 from .runtime import member_mesh
@@ -41,7 +44,7 @@ from .state import free_joint_to_state
 
 
 CPU_BATCH = 2048   # members per vmapped batch on the CPU backend (see ``forecast``)
-# For ensembles in this range the CPU forecast loops over the RK4 stages (``rk4_step``'s
+# For ensembles in this range the CPU forecast loops over the Runge-Kutta stages (``rk_step``'s
 # ``loop_stages``): a cold compile of Experiment 1's cycle 9.9 -> 6.6 s at no cost to the run
 # (E = 100 and 1024: the same or faster). Outside it the loop's cost shows: its per-iteration
 # overhead below (E = 16: forecast 1.8 -> 2.3 ms), ~8 % in the batched forecast above
@@ -49,27 +52,54 @@ CPU_BATCH = 2048   # members per vmapped batch on the CPU backend (see ``forecas
 # unrolled stages (fewer loop iterations, each a round of launches; not measured there).
 STAGE_LOOP_MIN_E, STAGE_LOOP_MAX_E = 100, CPU_BATCH
 IMPLS = ("jax", "warp")   # MJX implementations the forecast runs on (ForecastSpec.impl)
+INTEGRATORS = (*TABLEAUS, "mjx")   # ForecastSpec.integrator
 
 
 @dataclass(frozen=True)
 class ForecastSpec:
-    """What fixes a compiled forecast: the integration grid and the horizon."""
+    """What fixes a compiled forecast: the integration grid and the horizon.
+
+    The grid: steps of at most ``max_dt`` that end on period boundaries. With ``max_dt`` below
+    two periods, ``substeps`` whole steps cover each period and a state is kept every period;
+    a longer ``max_dt`` takes one step over ``periods_per_step`` whole periods (the largest
+    number that fits in ``max_dt`` and divides the horizon), keeping the state at each step's
+    end: (E, ``outputs``, 12) in all.
+    """
 
     control_period: float   # s, one period of the zero-order hold
     periods: int            # N, horizon = N * control_period
     max_dt: float           # s, the forecast's largest integrator step
-    integrator: str = "rk4"   # "rk4": integrate.rk4_step; "mjx": mjx.step, the model's integrator
-    dynamics: str = "lean"    # rk4 only. "lean": dynamics.smooth_qacc; "forward": mjx.forward
-    unroll: int = 1           # periods per iteration of the compiled loop (lax.scan's unroll)
+    integrator: str = "rk4"   # "rk4", "rk6": integrate.TABLEAUS; "mjx": mjx.step, the model's
+    dynamics: str = "lean"    # rk4/rk6 only. "lean": dynamics.smooth_qacc; "forward": mjx.forward
+    unroll: int = 1           # outputs per iteration of the compiled loop (lax.scan's unroll)
     impl: str = "jax"         # MJX implementation; "warp" (MuJoCo Warp) runs integrator "mjx" only
 
     @property
+    def periods_per_step(self) -> int:
+        fits = int(self.max_dt / self.control_period + 1e-9)
+        return max([k for k in range(1, min(fits, self.periods) + 1) if self.periods % k == 0],
+                   default=1)
+
+    @property
+    def outputs(self) -> int:
+        """States kept per member: one at the end of every ``periods_per_step`` periods."""
+        return self.periods // self.periods_per_step
+
+    @property
     def substeps(self) -> int:
-        return steps_per_period(self.max_dt, self.control_period)[0]
+        """Integrator steps per kept state (per period when ``periods_per_step`` is 1)."""
+        k = self.periods_per_step
+        return steps_per_period(self.max_dt, self.control_period)[0] if k == 1 else 1
+
+    @property
+    def steps(self) -> int:
+        return self.outputs * self.substeps
 
     @property
     def dt(self) -> float:
-        return steps_per_period(self.max_dt, self.control_period)[1]
+        k = self.periods_per_step
+        return steps_per_period(self.max_dt, self.control_period)[1] if k == 1 else (
+            k * self.control_period)
 
     @property
     def horizon(self) -> float:
@@ -137,27 +167,31 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
     """Return ``forecast(qpos, qvel, U) -> states`` (pure, jit-able).
 
     qpos (nq,), qvel (nv,): the plant's state now.  U (E, nu): one held command per member.
-    states (E, N, 12): the paper's state at the end of each control period.
+    states (E, outputs, 12): the paper's state at the end of each control period (of each step
+    when a step spans several periods, ``ForecastSpec``); the last is the horizon's.
     """
     model = forecast_model(vehicle, spec)
     mx, data_rest = put_forecast_model(model, spec, vehicle.path)
     qa, va, substeps = vehicle.qpos_adr, vehicle.qvel_adr, spec.substeps
     if spec.dynamics not in ("lean", "forward"):
         raise UserError(f"unknown forecast dynamics {spec.dynamics!r} (lean or forward)")
-    if spec.integrator == "rk4":
+    runge_kutta = spec.integrator in TABLEAUS
+    if runge_kutta:
         qacc = make_qacc(mx, unroll=spec.dynamics == "lean", applied=False)  # no applied forces
         layout, dt = JointLayout(model), spec.dt
     elif spec.integrator != "mjx":
-        raise UserError(f"unknown forecast integrator {spec.integrator!r} (rk4 or mjx)")
+        raise UserError(f"unknown forecast integrator {spec.integrator!r} "
+                        f"({', '.join(INTEGRATORS)})")
 
-    def member(qpos, qvel, ctrl, loop):    # (nq,), (nv,), (nu,); loop: rk4_step's loop_stages
+    def member(qpos, qvel, ctrl, loop):    # (nq,), (nv,), (nu,); loop: rk_step's loop_stages
         rest = mjx.make_data(mx) if data_rest is None else data_rest
         data0 = rest.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
-        if spec.integrator == "rk4":
+        if runge_kutta:
             # Only (qpos, qvel) evolve: carry them alone, so no other field of mjx.Data rides
             # through the loops (each carried buffer is copied per iteration on a GPU).
             def substep(_, qv):
-                d = rk4_step(qacc, layout, data0.replace(qpos=qv[0], qvel=qv[1]), dt, loop)
+                d = rk_step(qacc, layout, data0.replace(qpos=qv[0], qvel=qv[1]), dt, loop,
+                            spec.integrator)
                 return d.qpos, d.qvel
             carry0, unpack = (qpos, qvel), lambda qv: qv          # noqa: E731
         else:                                                # mjx.step also advances time, act...
@@ -169,10 +203,10 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
             q, v = unpack(carry)
             return carry, free_joint_to_state(q[qa:qa + 7], v[va:va + 6])
 
-        _, states = jax.lax.scan(period, carry0, None, length=spec.periods, unroll=spec.unroll)
-        return states                                        # (N, 12)
+        _, states = jax.lax.scan(period, carry0, None, length=spec.outputs, unroll=spec.unroll)
+        return states                                        # (outputs, 12)
 
-    def members(qpos, qvel, U, loop):                        # (E', nu) -> (E', N, 12)
+    def members(qpos, qvel, U, loop):                        # (E', nu) -> (E', outputs, 12)
         one = lambda u: member(qpos, qvel, u, loop)          # noqa: E731
         if jax.default_backend() == "cpu" and U.shape[0] > CPU_BATCH:
             # XLA's CPU runtime was seen to stall (idle, never returning) on this forecast at
@@ -188,7 +222,7 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         loop = jax.default_backend() == "cpu" and STAGE_LOOP_MIN_E <= E <= STAGE_LOOP_MAX_E
         mesh = member_mesh(E) if spec.impl == "jax" else None
         if mesh is None:
-            return members(qpos, qvel, U, loop)              # (E, N, 12)
+            return members(qpos, qvel, U, loop)              # (E, outputs, 12)
         # One share of the members per CPU device (the host's cores, runtime.use_cpu_cores),
         # padded with copies of member 0 to equal shares; members are independent.
         pad = -E % mesh.size

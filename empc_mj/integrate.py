@@ -1,4 +1,5 @@
-"""A fourth-order Runge-Kutta step over MJX's dynamics, for the forecast.
+"""Explicit Runge-Kutta steps over MJX's dynamics, for the forecast: RK4, and a sixth-order
+method for long steps (``TABLEAUS``).
 
 MJX's own RK4 (``mjx.step`` with ``integrator="RK4"``) advances a free joint's quaternion from the
 RK-weighted body rate, which is only second-order accurate in attitude: over a 1 s horizon at
@@ -6,11 +7,13 @@ RK-weighted body rate, which is only second-order accurate in attitude: over a 1
 themselves, with the quaternion rate q' = 1/2 q (0, w) as the derivative and the quaternion
 renormalised after the step, so the error is fourth order: ~4e-6 m at 125 ms steps. Each step
 costs the same four evaluations of the dynamics as MJX's RK4; the forecast gets the accuracy of
-a 2.5x finer grid for free. The dynamics are MJX's (``dynamics.make_qacc``); only the quadrature
-is ours.
+a 2.5x finer grid for free. The same holds for the sixth-order tableau. The dynamics are MJX's
+(``dynamics.make_qacc``); only the quadrature is ours.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
@@ -62,40 +65,89 @@ class JointLayout:
         return jnp.concatenate(parts)
 
 
-RK4_NODES = (0.0, 0.5, 0.5, 1.0)           # stage i evaluates at q0 + dt * node_i * k_{i-1}
-RK4_WEIGHTS = (1 / 6, 1 / 3, 1 / 3, 1 / 6)  # the step is dt * sum_i weight_i * k_i
+@dataclass(frozen=True)
+class Tableau:
+    """An explicit Runge-Kutta method: stage i evaluates the dynamics at
+    y0 + dt * sum_j a[i][j] k_j (j < i); the step is y0 + dt * sum_i b[i] k_i."""
+
+    order: int
+    a: tuple      # rows of the strictly lower-triangular Butcher matrix, row i of length i
+    b: tuple      # weights, one a stage
+
+    @property
+    def stages(self) -> int:
+        return len(self.b)
+
+    @property
+    def chain(self) -> bool:
+        """Each stage uses the one before only (RK4): a stage loop need carry only that one."""
+        return all(not any(row[:-1]) for row in self.a[1:])
 
 
-def rk4_step(qacc, layout: JointLayout, data, dt: float, loop_stages: bool = False):
-    """One classical RK4 step of (qpos, qvel) with the controls in ``data`` held; ``qacc(data)``
-    gives the accelerations (``dynamics.make_qacc``).
+TABLEAUS = {
+    # Classical fourth-order Runge-Kutta: 4 evaluations a step.
+    "rk4": Tableau(4, ((), (1 / 2,), (0, 1 / 2), (0, 0, 1)), (1 / 6, 1 / 3, 1 / 3, 1 / 6)),
+    # Butcher's (1964) sixth-order method, 7 evaluations a step. Over the paper's 1 s horizon
+    # it buys accuracy where RK4 buys steps: one 1 s step (7 evaluations) sits 2.9e-4 m from the
+    # plant, two 0.5 s steps (14) 6.0e-6 m, against 7.6e-5 m for RK4's 4 x 0.25 s (16) and
+    # 5.1e-6 m for its 8 x 0.125 s (32) (float32, the paper's quadrotor; BENCHMARKS.md).
+    "rk6": Tableau(6, ((), (1 / 3,), (0, 2 / 3), (1 / 12, 1 / 3, -1 / 12),
+                       (-1 / 16, 9 / 8, -3 / 16, -3 / 8), (0, 9 / 8, -3 / 8, -3 / 4, 1 / 2),
+                       (9 / 44, -9 / 11, 63 / 44, 18 / 11, 0, -16 / 11)),
+                   (11 / 120, 0, 27 / 40, 27 / 40, -4 / 15, -4 / 15, 11 / 120)),
+}
 
-    ``loop_stages`` runs the four stages as a loop over one traced evaluation of the dynamics
-    instead of four: the same arithmetic (to round-off in the weighted sum), a quarter of the
-    program to trace and compile (the forecast's cold compile on two CPU cores drops by more
-    than half), at the cost of three more loop iterations a step; ``forecast`` says where it
-    is used (``STAGE_LOOP_MIN_E``).
+
+def rk_step(qacc, layout: JointLayout, data, dt: float, loop_stages: bool = False,
+            method: str = "rk4"):
+    """One explicit Runge-Kutta step (``TABLEAUS[method]``) of (qpos, qvel) with the controls in
+    ``data`` held; ``qacc(data)`` gives the accelerations (``dynamics.make_qacc``).
+
+    ``loop_stages`` runs the stages as a loop over one traced evaluation of the dynamics
+    instead of one each: the same arithmetic (to round-off in the weighted sums), a quarter of
+    RK4's program (a seventh of RK6's) to trace and compile (RK4's forecast's cold compile on two
+    CPU cores drops by more than half), at the cost of a loop iteration a stage; ``forecast``
+    says where it is used (``STAGE_LOOP_MIN_E``). A chain (RK4) carries the last stage's
+    derivative and a running sum; any other tableau carries all of them, (stages, n).
     """
+    tab = TABLEAUS[method]
     q0, v0 = data.qpos, data.qvel
 
     def f(q, v):
         return layout.qpos_rate(q, v), qacc(data.replace(qpos=q, qvel=v))
 
-    if loop_stages:
-        nodes, weights = jnp.asarray(RK4_NODES, q0.dtype), jnp.asarray(RK4_WEIGHTS, q0.dtype)
+    if loop_stages and tab.chain:
+        nodes = jnp.asarray([0.0] + [row[-1] for row in tab.a[1:]], q0.dtype)
+        weights = jnp.asarray(tab.b, q0.dtype)
 
         def stage(i, carry):
             kq, kv, sq, sv = carry
             kq, kv = f(q0 + nodes[i] * dt * kq, v0 + nodes[i] * dt * kv)
             return kq, kv, sq + weights[i] * kq, sv + weights[i] * kv
         zq, zv = jnp.zeros_like(q0), jnp.zeros_like(v0)
-        _, _, sq, sv = jax.lax.fori_loop(0, 4, stage, (zq, zv, zq, zv))
+        _, _, sq, sv = jax.lax.fori_loop(0, tab.stages, stage, (zq, zv, zq, zv))
         return data.replace(qpos=layout.normalise(q0 + dt * sq), qvel=v0 + dt * sv)
 
-    k1q, k1v = f(q0, v0)
-    k2q, k2v = f(q0 + 0.5 * dt * k1q, v0 + 0.5 * dt * k1v)
-    k3q, k3v = f(q0 + 0.5 * dt * k2q, v0 + 0.5 * dt * k2v)
-    k4q, k4v = f(q0 + dt * k3q, v0 + dt * k3v)
-    q = layout.normalise(q0 + dt / 6 * (k1q + 2 * k2q + 2 * k3q + k4q))
-    v = v0 + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
-    return data.replace(qpos=q, qvel=v)
+    if loop_stages:
+        s = tab.stages
+        A = jnp.asarray([row + (0.0,) * (s - len(row)) for row in tab.a], q0.dtype)   # (s, s)
+        b = jnp.asarray(tab.b, q0.dtype)                                               # (s,)
+
+        def stage(i, K):
+            Kq, Kv = K                                          # (s, nq), (s, nv); rows >= i 0
+            kq, kv = f(q0 + dt * (A[i] @ Kq), v0 + dt * (A[i] @ Kv))
+            return Kq.at[i].set(kq), Kv.at[i].set(kv)
+        zeros = (jnp.zeros((s, *q0.shape), q0.dtype), jnp.zeros((s, *v0.shape), v0.dtype))
+        Kq, Kv = jax.lax.fori_loop(0, s, stage, zeros)
+        return data.replace(qpos=layout.normalise(q0 + dt * (b @ Kq)), qvel=v0 + dt * (b @ Kv))
+
+    def combine(y0, ks, coefs):                  # y0 + dt * sum_j c_j k_j, zero terms skipped
+        terms = [c * k for c, k in zip(coefs, ks) if c]
+        return y0 + dt * sum(terms[1:], terms[0]) if terms else y0
+
+    kq, kv = [], []
+    for row in tab.a:
+        q, v = f(combine(q0, kq, row), combine(v0, kv, row))
+        kq.append(q)
+        kv.append(v)
+    return data.replace(qpos=layout.normalise(combine(q0, kq, tab.b)), qvel=combine(v0, kv, tab.b))

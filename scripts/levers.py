@@ -36,6 +36,13 @@ LEVERS = {
     "pinned-unroll": ("pinned + horizon loop fully unrolled (one program, no device loop)",
                       dict(dynamics_kind="lean", update_method="gram", forecast_dt=0.25,
                            transfers="pinned", unroll=4)),
+    # Not cumulative: the sixth-order RK6 on long steps in place of RK4 (transfers as now).
+    "rk6": ("RK6 over one 1 s step (7 evaluations, RK4 at 0.25 s takes 16), Gram update",
+            dict(dynamics_kind="lean", update_method="gram", forecast_dt=1.0, integrator="rk6",
+                 transfers="auto")),
+    "rk6-2": ("RK6 over two 0.5 s steps (14 evaluations; RK4 at 0.125 s takes 32), Gram update",
+              dict(dynamics_kind="lean", update_method="gram", forecast_dt=0.5, integrator="rk6",
+                   transfers="auto")),
     # Not cumulative: MuJoCo Warp runs mjx.step, the model's own RK4, in place of the lean RK4.
     "warp": ("MJX impl warp (MuJoCo Warp): mjx.step with the model's RK4 at 0.25 s, Gram update",
              dict(integrator="mjx", impl="warp", update_method="gram", forecast_dt=0.25)),

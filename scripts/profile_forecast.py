@@ -29,6 +29,7 @@ import numpy as np
 
 from empc_mj.controller import EMPC, EMPCParams
 from empc_mj.forecast import ForecastSpec, make_forecast
+from empc_mj.integrate import TABLEAUS
 from empc_mj import runtime
 from empc_mj.model import DEFAULT_MODEL, analyse
 from empc_mj.runtime import jit, single_threaded_blas
@@ -44,6 +45,7 @@ def main(argv=None) -> int:
     p.add_argument("--ensemble", "-E", type=int, default=1024)
     p.add_argument("--dynamics", choices=["lean", "forward"], default="lean")
     p.add_argument("--forecast-dt", type=float, default=0.125)
+    p.add_argument("--integrator", choices=list(TABLEAUS), default="rk4")
     p.add_argument("--cycle", action="store_true", help="trace the whole EMPC cycle")
     p.add_argument("--update-method", choices=["svd", "gram"], default="svd")
     p.add_argument("--transfers", choices=runtime.TRANSFER_KINDS, default="auto",
@@ -54,7 +56,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
     vehicle = analyse(DEFAULT_MODEL)
-    spec = ForecastSpec(0.25, 4, a.forecast_dt, dynamics=a.dynamics)
+    spec = ForecastSpec(0.25, 4, a.forecast_dt, integrator=a.integrator, dynamics=a.dynamics)
+    stages = TABLEAUS[a.integrator].stages
     fc = jit(make_forecast(vehicle, spec))
     qpos, qvel = state_to_free_joint(np.r_[0, 0, 1, 0.1, -0.1, 0.3, np.zeros(6)])
     U = jax.numpy.asarray(vehicle.trim + 0.01 * np.random.default_rng(1).standard_normal(
@@ -98,10 +101,10 @@ def main(argv=None) -> int:
     what = f"EMPC cycle (update {a.update_method})" if a.cycle else "forecast"
     lines = [f"device: {jax.devices()[0].device_kind}; {what}; E = {a.ensemble}, "
              f"dynamics {a.dynamics}, "
-             f"dt {spec.dt} s ({spec.periods * spec.substeps} RK4 steps)",
+             f"dt {spec.dt} s ({spec.steps} {spec.integrator} steps)",
              f"median wall time per call: {1e3 * statistics.median(times):.3f} ms",
              f"device operations per call: {sum(count.values()):.0f} "
-             f"({sum(count.values()) / (4 * spec.periods * spec.substeps):.0f} per evaluation "
+             f"({sum(count.values()) / (stages * spec.steps):.0f} per evaluation "
              f"of the dynamics), busy {sum(total.values()) / 1e3:.3f} ms",
              "", "by stage [us per call]:"]
     lines += [f"  {us:10.0f}  {name}" for name, us in by_stage.most_common(10)]

@@ -378,12 +378,12 @@ def test_cpu_stage_loop_is_chosen_by_ensemble_size(vehicle, monkeypatch):
     STAGE_LOOP_MAX_E`` (a choice of speed alone, so it is checked at trace time: nothing
     compiles)."""
     import empc_mj.forecast as F
-    seen, real = [], F.rk4_step
+    seen, real = [], F.rk_step
 
-    def recording(qacc, layout, data, dt, loop_stages=False):
+    def recording(qacc, layout, data, dt, loop_stages=False, method="rk4"):
         seen.append(loop_stages)
-        return real(qacc, layout, data, dt, loop_stages)
-    monkeypatch.setattr(F, "rk4_step", recording)
+        return real(qacc, layout, data, dt, loop_stages, method)
+    monkeypatch.setattr(F, "rk_step", recording)
     forecast = make_forecast(vehicle, ForecastSpec(control_period=0.25, periods=4, max_dt=0.125))
     qpos, qvel = state_to_free_joint(X0)
     lo, hi = F.STAGE_LOOP_MIN_E, F.STAGE_LOOP_MAX_E

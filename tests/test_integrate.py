@@ -16,7 +16,7 @@ with contextlib.redirect_stdout(io.StringIO()):
 
 from empc_mj.dynamics import has_constraints, make_qacc, smooth_qacc
 from empc_mj.linalg import spd_solve
-from empc_mj.integrate import JointLayout, quat_rate, rk4_step
+from empc_mj.integrate import TABLEAUS, JointLayout, quat_rate, rk_step
 
 XML = """
 <mujoco>
@@ -67,7 +67,7 @@ def test_rk4_step_matches_c_rk4_on_free_ball_hinge(loop_stages):
     d.ctrl[:] = 0.3
     mx = mjx.put_model(m)
     layout = JointLayout(m)
-    step = jax.jit(lambda dd: rk4_step(make_qacc(mx), layout, dd, m.opt.timestep, loop_stages))
+    step = jax.jit(lambda dd: rk_step(make_qacc(mx), layout, dd, m.opt.timestep, loop_stages))
     dx = mjx.make_data(mx).replace(qpos=d.qpos.astype(np.float32), qvel=d.qvel.astype(np.float32),
                                    ctrl=d.ctrl.astype(np.float32))
     for _ in range(40):
@@ -75,6 +75,63 @@ def test_rk4_step_matches_c_rk4_on_free_ball_hinge(loop_stages):
         mujoco.mj_step(m, d)
     np.testing.assert_allclose(np.asarray(dx.qpos), d.qpos, atol=1e-5)
     np.testing.assert_allclose(np.asarray(dx.qvel), d.qvel, rtol=1e-5, atol=1e-5)
+
+
+def pendulum_error(tab, h):
+    """|y(1) - exact| for y'' = -sin(y), y(0) = 1, y'(0) = 0, integrated with the tableau in
+    float64 NumPy (independent of ``rk_step``); exact from 1/h' = 4096 steps of the same."""
+    def run(n):
+        y = np.array([1.0, 0.0])
+        for _ in range(n):
+            ks = []
+            for row in tab.a:
+                yi = y + (1 / n) * sum((a * k for a, k in zip(row, ks)), np.zeros(2))
+                ks.append(np.array([yi[1], -np.sin(yi[0])]))
+            y = y + (1 / n) * sum(b * k for b, k in zip(tab.b, ks))
+        return y
+    return np.abs(run(round(1 / h)) - run(4096)).max()
+
+
+@pytest.mark.parametrize("method", list(TABLEAUS))
+def test_tableau_converges_at_its_order(method):
+    """Each tableau is consistent (weights sum to 1, strictly lower-triangular rows) and, on a
+    nonlinear pendulum, its error falls by 2^order (within a factor 1.3) when the step halves
+    from 1/8 to 1/16 s: a wrong coefficient drops the order."""
+    tab = TABLEAUS[method]
+    assert abs(sum(tab.b) - 1) < 1e-14 and all(len(r) == i for i, r in enumerate(tab.a))
+    ratio = pendulum_error(tab, 1 / 8) / pendulum_error(tab, 1 / 16)
+    print(f"{method}: error ratio {ratio:.1f} (2^{tab.order} = {2 ** tab.order})")
+    assert 2 ** tab.order / 1.3 <= ratio <= 2 ** tab.order * 1.3
+
+
+def test_rk6_step_against_a_fine_c_rk4_reference():
+    """Eight RK6 steps of 50 ms over MJX's dynamics (float32) from the spinning, swinging state
+    against C MuJoCo's RK4 at 0.1 ms (float64, converged): qpos within 1e-4 (measured 2.7e-5)
+    and qvel within 2e-4 relative above unit magnitude (6.6e-5); RK4 on the same grid is ~40x
+    further off (1.0e-3), so this is the sixth-order scheme at work, not a lucky grid. The
+    stages run as a loop (which carries all seven; a third of the unrolled compile time); the
+    unrolled RK6 is checked against the plant in ``test_forecast_grid.py``."""
+    m = mujoco.MjModel.from_xml_string(XML)
+    qvel0 = np.array([0.3, -0.1, 0.2, 0.5, -0.4, 0.8, 1.5, 2.0, -1.0, 0.5])
+    fine = mujoco.MjModel.from_xml_string(XML)
+    fine.opt.timestep = 1e-4
+    ref = mujoco.MjData(fine)
+    ref.qvel[:], ref.ctrl[:] = qvel0, 0.3
+    mujoco.mj_step(fine, ref, nstep=4000)
+    mx, layout = mjx.put_model(m), JointLayout(m)
+    err = {}
+    for method in ("rk6", "rk4"):
+        step = jax.jit(lambda dd: rk_step(make_qacc(mx), layout, dd, 0.05, True, method))
+        dx = mjx.make_data(mx).replace(qpos=m.qpos0.astype(np.float32),
+                                       qvel=qvel0.astype(np.float32),
+                                       ctrl=np.full(m.nu, 0.3, np.float32))
+        for _ in range(8):
+            dx = step(dx)
+        err[method] = (np.abs(np.asarray(dx.qpos) - ref.qpos).max(),
+                       (np.abs(np.asarray(dx.qvel) - ref.qvel) / np.maximum(1, np.abs(ref.qvel))).max())
+    print(f"0.4 s at 50 ms steps vs C RK4 at 0.1 ms (qpos, qvel): {err}")
+    assert err["rk6"][0] <= 1e-4 and err["rk6"][1] <= 2e-4
+    assert err["rk4"][0] >= 10 * err["rk6"][0]
 
 
 # --- the forecast's dynamics (dynamics.py) against mjx.forward ---------------------------------

@@ -1,0 +1,46 @@
+"""The forecast's grid when a step spans several control periods, and the sixth-order RK6 on
+it against the plant (C MuJoCo, RK4 at 5 ms): the speed lever of long steps (BENCHMARKS.md)."""
+
+import numpy as np
+import pytest
+
+from empc_mj.bench import forecast_accuracy
+from empc_mj.errors import UserError
+from empc_mj.forecast import ForecastSpec
+from empc_mj.scenarios import default_config
+
+
+@pytest.mark.parametrize("max_dt, periods, per_step, outputs, substeps, dt", [
+    (0.125, 4, 1, 4, 2, 0.125),   # the default: two steps a period, a state every period
+    (0.25, 4, 1, 4, 1, 0.25),
+    (0.3, 4, 1, 4, 1, 0.25),      # under two periods: one step a period
+    (0.5, 4, 2, 2, 1, 0.5),       # two periods a step, states at 0.5 and 1 s
+    (0.75, 4, 2, 2, 1, 0.5),      # three periods fit, but 3 does not divide the horizon's 4
+    (1.0, 4, 4, 1, 1, 1.0),       # one step over the horizon: the terminal state only
+    (5.0, 4, 4, 1, 1, 1.0),       # never beyond the horizon
+    (0.5, 3, 1, 3, 1, 0.25),      # 2 does not divide 3: back to one step a period
+])
+def test_long_steps_span_whole_periods(max_dt, periods, per_step, outputs, substeps, dt):
+    spec = ForecastSpec(control_period=0.25, periods=periods, max_dt=max_dt)
+    assert (spec.periods_per_step, spec.outputs, spec.substeps) == (per_step, outputs, substeps)
+    assert spec.dt == pytest.approx(dt, abs=1e-15)
+    assert spec.steps * spec.dt == pytest.approx(spec.horizon, abs=1e-12)
+
+
+@pytest.mark.parametrize("max_dt, bound, measured", [(1.0, 5e-4, 2.9e-4), (0.5, 2e-5, 6.0e-6)])
+def test_rk6_long_steps_against_the_plant(vehicle, max_dt, bound, measured):
+    """RK6 (float32) from a tilted, moving state with 8 commands off hover, against the plant at
+    the horizon: one 1 s step (7 evaluations) and two 0.5 s steps (14 evaluations) within the
+    bounds (measured: 2.9e-4 m and 6.0e-6 m; RK4's 16 evaluations at 0.25 s give 7.6e-5 m).
+    Eight members run RK6's stages unrolled (the stage loop is checked in test_integrate.py)."""
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=max_dt, integrator="rk6")
+    acc = forecast_accuracy(vehicle, spec)
+    print(f"RK6, {spec.steps} step(s) of {spec.dt} s: terminal position error "
+          f"{acc['horizon_pos_err_m']:.1e} m (measured {measured:.1e})")
+    assert acc["horizon_pos_err_m"] <= bound
+    assert np.isfinite(acc["horizon_state_err"])
+
+
+def test_unknown_integrator_is_one_clear_error():
+    with pytest.raises(UserError, match="forecast_integrator must be one of rk4, rk6, mjx"):
+        default_config("climb").replace(forecast_integrator="rk5")
