@@ -116,6 +116,8 @@ def rk_step(qacc, layout: JointLayout, data, dt: float, loop_stages: bool = Fals
     def f(q, v):
         return layout.qpos_rate(q, v), qacc(data.replace(qpos=q, qvel=v))
 
+    # A chain (RK4) has its own loop: faster than the general one below (E = 1024, 2 cores:
+    # forecast 20-21 against 23-26 ms).
     if loop_stages and tab.chain:
         nodes = jnp.asarray([0.0] + [row[-1] for row in tab.a[1:]], q0.dtype)
         weights = jnp.asarray(tab.b, q0.dtype)

@@ -1,13 +1,18 @@
 """The forecast's grid when a step spans several control periods, and the sixth-order RK6 on
 it against the plant (C MuJoCo, RK4 at 5 ms): the speed lever of long steps (BENCHMARKS.md)."""
 
+import jax
 import numpy as np
 import pytest
 
 from empc_mj.bench import forecast_accuracy
 from empc_mj.errors import UserError
-from empc_mj.forecast import ForecastSpec
+from empc_mj.forecast import ForecastSpec, make_forecast
+from empc_mj.plant import Plant
 from empc_mj.scenarios import default_config
+from empc_mj.state import state_to_free_joint, wrap_error
+
+X0 = np.array([0.3, -0.2, 1.5, 0.2, -0.15, 0.7, 0.8, -0.4, 0.3, 0.3, -0.2, 0.25])  # tilted, moving
 
 
 @pytest.mark.parametrize("max_dt, periods, per_step, outputs, substeps, dt", [
@@ -39,6 +44,26 @@ def test_rk6_long_steps_against_the_plant(vehicle, max_dt, bound, measured):
           f"{acc['horizon_pos_err_m']:.1e} m (measured {measured:.1e})")
     assert acc["horizon_pos_err_m"] <= bound
     assert np.isfinite(acc["horizon_state_err"])
+
+
+def test_long_step_states_are_the_step_ends(vehicle):
+    """Two 0.5 s RK6 steps return two states a member, (E, 2, 12): the first is the state after
+    two control periods, the second the horizon's; each within 2e-5 m of the plant there."""
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.5, integrator="rk6")
+    forecast = jax.jit(make_forecast(vehicle, spec))
+    qpos, qvel = state_to_free_joint(X0)
+    U = vehicle.trim + np.random.default_rng(3).uniform(-1.5, 1.5, (3, vehicle.nu))
+    out = np.asarray(forecast(qpos, qvel, U))
+    assert out.shape == (3, spec.outputs, 12) == (3, 2, 12)
+    plant = Plant(vehicle, control_period=0.25)
+    for e in range(3):
+        plant.reset(X0)
+        for k in range(spec.periods):
+            plant.step(U[e])
+            if (k + 1) % spec.periods_per_step == 0:
+                d = np.abs(wrap_error(out[e, (k + 1) // spec.periods_per_step - 1]
+                                      - plant.state()))
+                assert d[:3].max() <= 2e-5, (e, k, d[:3].max())
 
 
 def test_unknown_integrator_is_one_clear_error():
