@@ -62,9 +62,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "needs the warp extra)")
     b.add_argument("--update-method", choices=["svd", "gram"], default="svd")
     b.add_argument("--dynamics", choices=["lean", "forward"], default="lean",
-                   help="rk4 forecast's dynamics: MJX's smooth pipeline with an unrolled solve "
+                   help="rk4/rk6 forecast's dynamics: MJX's smooth pipeline with an unrolled solve "
                         "(lean) or mjx.forward")
-    b.add_argument("--unroll", type=int, default=1, help="horizon periods per compiled loop step")
+    b.add_argument("--unroll", type=int, default=1,
+                   help="kept states (periods, or the long steps spanning them) per "
+                        "compiled loop step")
     b.add_argument("--xla-defaults", action="store_true",
                    help="XLA's default CPU options instead of the forecast's tuned ones")
     b.add_argument("--transfers", choices=TRANSFER_KINDS, default="auto",

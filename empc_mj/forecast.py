@@ -86,10 +86,18 @@ class ForecastSpec:
         return self.periods // self.periods_per_step
 
     @property
+    def _grid(self) -> tuple[int, float]:
+        """(integrator steps per kept state, their length): whole steps within a period, or one
+        step over ``periods_per_step`` periods."""
+        k = self.periods_per_step
+        if k == 1:
+            return steps_per_period(self.max_dt, self.control_period)
+        return 1, k * self.control_period
+
+    @property
     def substeps(self) -> int:
         """Integrator steps per kept state (per period when ``periods_per_step`` is 1)."""
-        k = self.periods_per_step
-        return steps_per_period(self.max_dt, self.control_period)[0] if k == 1 else 1
+        return self._grid[0]
 
     @property
     def steps(self) -> int:
@@ -97,9 +105,7 @@ class ForecastSpec:
 
     @property
     def dt(self) -> float:
-        k = self.periods_per_step
-        return steps_per_period(self.max_dt, self.control_period)[1] if k == 1 else (
-            k * self.control_period)
+        return self._grid[1]
 
     @property
     def horizon(self) -> float:
