@@ -70,7 +70,9 @@ def jit_cycle(cycle, vehicle: Vehicle):
     written by the program straight to pinned host memory, ``runtime.pinned_host``) with the
     command, the spreads, the Gram matrix, the forecast mean and the new state, beside the
     forecast's positions. The state round-trips through the host bit for bit; the diagnostic's
-    small eigensolver runs on the host (``update.weakest_singular``).
+    small eigensolver runs on the host (``update.weakest_singular``). ``call.prepare`` (same
+    arguments) returns the compiled function, that input vector and ``finish``, which turns the
+    function's result into ``call``'s: ``call`` is ``finish(fn(u))``, split for benchmarks.
     """
     nq, nv, nu = vehicle.model.nq, vehicle.model.nv, vehicle.nu
     k = vehicle.perturbation.shape[1]
@@ -112,7 +114,9 @@ def jit_cycle(cycle, vehicle: Vehicle):
         # the program writes the result to pinned host memory; the positions stay on the device
         return jit(packed, out_shardings=(pinned, pinned.with_memory_kind("device"))), parts
 
-    def call(state, qpos, qvel, goal, key, index: int = 0):
+    def prepare(state, qpos, qvel, goal, key, index: int = 0):
+        """(the compiled cycle, its one input vector, ``finish``): ``call`` without the call,
+        so that benchmarks can time the host's work around it (``scripts/cycle_split.py``)."""
         if not 0 <= index < MAX_CYCLE_INDEX:
             raise ValueError(f"cycle index must be in [0, {MAX_CYCLE_INDEX}), got {index}")
         leaves, treedef = jax.tree_util.tree_flatten(state)
@@ -130,18 +134,27 @@ def jit_cycle(cycle, vehicle: Vehicle):
         floats = np.concatenate([np.ravel(qpos), np.ravel(qvel), goal, [index],
                                  *(np.ravel(leaf) for leaf in leaves)]).astype(dtype)
         fn, parts = compiled[layout]
-        to_host, forecast_pos = fn(np.concatenate([floats.view(np.uint32), key_words]))
-        to_host = np.asarray(to_host)                                   # the one transfer back
-        at = np.cumsum([0, *parts])
-        part = [to_host[a:b] for a, b in zip(at[:-1], at[1:])]
-        new_state = treedef.unflatten([p.reshape(leaf.shape)
-                                       for p, leaf in zip(part[5:], leaves)])
-        O = int(round(np.sqrt(part[4].size)))
-        gram = part[4].astype(float).reshape(O, O)
-        info = CycleInfo(posterior_std=part[1].astype(float), prior_sigma=float(part[2][0]),
-                         forecast_pos=forecast_pos, forecast_mean=part[3].astype(float),
-                         spread_gram=gram, weakest_singular=weakest_singular(gram, k))
-        return part[0].astype(float), new_state, info
+
+        def finish(result):
+            """(ctrl (nu,), new state, info) from the compiled cycle's result."""
+            to_host, forecast_pos = result
+            to_host = np.asarray(to_host)                               # the one transfer back
+            at = np.cumsum([0, *parts])
+            part = [to_host[a:b] for a, b in zip(at[:-1], at[1:])]
+            new_state = treedef.unflatten([p.reshape(leaf.shape)
+                                           for p, leaf in zip(part[5:], leaves)])
+            O = int(round(np.sqrt(part[4].size)))
+            gram = part[4].astype(float).reshape(O, O)
+            info = CycleInfo(posterior_std=part[1].astype(float), prior_sigma=float(part[2][0]),
+                             forecast_pos=forecast_pos, forecast_mean=part[3].astype(float),
+                             spread_gram=gram, weakest_singular=weakest_singular(gram, k))
+            return part[0].astype(float), new_state, info
+        return fn, np.concatenate([floats.view(np.uint32), key_words]), finish
+
+    def call(state, qpos, qvel, goal, key, index: int = 0):
+        fn, u, finish = prepare(state, qpos, qvel, goal, key, index)
+        return finish(fn(u))
+    call.prepare = prepare
     return call
 
 

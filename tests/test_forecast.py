@@ -278,6 +278,15 @@ def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
     assert not np.allclose(ctl.step(st, qpos, qvel, goal, key, 8)[0], ctrl, atol=1e-9)
     with pytest.raises(ValueError, match="cycle index"):
         ctl.step(st, qpos, qvel, goal, key, C.MAX_CYCLE_INDEX)
+    # The call split for benchmarks (prepare -> compiled function -> finish) is the call, and
+    # the input vector may already be on the device.
+    fn, u, finish = ctl._cycle.prepare(st, qpos, qvel, goal, key, 7)
+    assert u.dtype == np.uint32 and u.ndim == 1
+    for arg in (u, jax.device_put(u)):
+        split_ctrl, split_new, split_info = finish(fn(arg))
+        np.testing.assert_array_equal(split_ctrl, ctrl)
+        np.testing.assert_array_equal(split_new.center, new.center)
+        np.testing.assert_array_equal(split_info.spread_gram, info.spread_gram)
 
 
 def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
