@@ -190,7 +190,7 @@ class EMPC:
             TRACE_COUNT["cycle"] += 1
             k_prior, k_goal = jax.random.split(key)
             U = sample_prior(k_prior, state.center, state.sigma, P, p.ensemble, lo, hi)
-            states = forecast(qpos, qvel, U)                          # (E, N, 12)
+            states = forecast(qpos, qvel, U)                   # (E, spec.outputs, 12)
             Z_hat = states[:, -1, :]                                  # (E, 12) terminal z
             goal = jnp.asarray(goal, dtype)
             U_post = empc_update(U, Z_hat, goal, rho, angle_mask=mask, key=k_goal,

@@ -14,7 +14,7 @@ states are then kept at the step ends only. ``jax.vmap`` runs the members side b
 split in equal shares over the cores as JAX devices (``runtime.member_mesh``,
 ``jax.shard_map``), since one compiled program runs on one core. The per-period states are
 returned, not only the terminal one, so that trajectory tracking (the paper's M^traj) can use
-the same rollouts (it needs ``max_dt`` of at most a period).
+the same rollouts (it needs ``max_dt`` below two periods).
 """
 
 from __future__ import annotations
