@@ -46,9 +46,16 @@ class CycleInfo(NamedTuple):
     forecast_pos: jax.Array      # (E, 3) members' positions at the horizon (left on the device)
     forecast_mean: object        # (12,) ensemble-mean terminal state (NumPy, from jit_cycle)
     spread_gram: object = None   # (12, 12) S^T S of the whitened forecast spread (NumPy)
-    weakest_singular: object = None  # float, k-th whitened singular value (k = perturbed
-                                 # directions, 4): the weakest one's spread in units of rho
-                                 # (>> 1 healthy); from spread_gram on the host (jit_cycle)
+    directions: int | None = None  # k, the perturbed directions (jit_cycle sets it)
+
+    @property
+    def weakest_singular(self) -> float | None:
+        """The k-th whitened singular value: the weakest perturbed direction's spread in units
+        of rho (>> 1 healthy). Solved from ``spread_gram`` on the host when read, so that the
+        command does not wait for it (``update.weakest_singular``)."""
+        if self.spread_gram is None or self.directions is None:
+            return None
+        return weakest_singular(self.spread_gram, self.directions)
 
 
 MAX_CYCLE_INDEX = 2 ** 24   # the index travels in the float32 input vector: exact below this
@@ -56,7 +63,7 @@ MAX_CYCLE_INDEX = 2 ** 24   # the index travels in the float32 input vector: exa
 
 def jit_cycle(cycle, vehicle: Vehicle):
     """Compile ``cycle(state, qpos, qvel, goal, key) -> (ctrl, state, info)``, where the cycle
-    fills ``info.spread_gram`` and leaves ``weakest_singular`` unset. Returns
+    fills ``info.spread_gram`` and leaves ``directions`` unset. Returns
     ``call(state, qpos, qvel, goal, key, index=0) -> (ctrl (nu,), state, info)``: the cycle runs
     with ``jax.random.fold_in(key, index)`` (folded on the device); ``ctrl``, the new state and
     what the closed loop reads of ``info`` every cycle come back as NumPy values, and only
@@ -70,7 +77,8 @@ def jit_cycle(cycle, vehicle: Vehicle):
     written by the program straight to pinned host memory, ``runtime.pinned_host``) with the
     command, the spreads, the Gram matrix, the forecast mean and the new state, beside the
     forecast's positions. The state round-trips through the host bit for bit; the diagnostic's
-    small eigensolver runs on the host (``update.weakest_singular``). ``call.prepare`` (same
+    small eigensolver runs on the host, and only when ``info.weakest_singular`` is read, after
+    the command is out (``CycleInfo``). ``call.prepare`` (same
     arguments) returns the compiled function, that input vector and ``finish``, which turns the
     function's result into ``call``'s: ``call`` is ``finish(fn(u))``, split for benchmarks.
     """
@@ -147,7 +155,7 @@ def jit_cycle(cycle, vehicle: Vehicle):
             gram = part[4].astype(float).reshape(O, O)
             info = CycleInfo(posterior_std=part[1].astype(float), prior_sigma=float(part[2][0]),
                              forecast_pos=forecast_pos, forecast_mean=part[3].astype(float),
-                             spread_gram=gram, weakest_singular=weakest_singular(gram, k))
+                             spread_gram=gram, directions=k)
             return part[0].astype(float), new_state, info
         return fn, np.concatenate([floats.view(np.uint32), key_words]), finish
 

@@ -18,6 +18,7 @@ from .controllers import build_controller
 from .goals import GoalSchedule
 from .model import Vehicle, analyse
 from .plant import Plant
+from .update import weakest_singular
 
 
 @dataclass
@@ -90,7 +91,7 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
             for name, value in (("t", t), ("state", x), ("ctrl", ctrl),
                                 ("ctrl_std", info.posterior_std),
                                 ("goal", goal), ("prior_sigma", float(info.prior_sigma)),
-                                ("weakest_singular", float(info.weakest_singular)),
+                                ("weakest_singular", info.spread_gram),   # solved below
                                 ("waypoint_index", schedule.index)):
                 rows[name].append(value)
             if on_cycle is not None:
@@ -98,6 +99,9 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
             plant.step(ctrl)
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted at t = {t:.3f} s"
+    if rows["weakest_singular"]:   # the diagnostic off the command path: one batched solve
+        rows["weakest_singular"] = list(weakest_singular(np.stack(rows["weakest_singular"]),
+                                                         info.directions))
     wall = time.perf_counter() - start
     empty = {"state": (0, 12), "ctrl": (0, nu), "ctrl_std": (0, nu), "goal": (0, 12)}
     traj = Trajectory(**{n: np.asarray(v, dtype=int if n == "waypoint_index" else float)

@@ -107,17 +107,23 @@ def whitened_gram(Z_hat, rho, angle_mask=None):
     return S.T @ S                                                  # (O, O)
 
 
-def weakest_singular(gram, k) -> float:
+def weakest_singular(gram, k):
     """The k-th largest whitened singular value (k = the perturbed directions) from
-    ``whitened_gram``, in NumPy on the host.
+    ``whitened_gram`` (O, O), in NumPy on the host: a float; for a stack (..., O, O) of them,
+    an array (...) from one batched solve (the closed loop's, at the end of a run).
 
     On the host because a 12 x 12 eigensolver inside the compiled cycle is a cuSOLVER call that
     costs ~0.6 ms on an H100 (a third of the cycle), against ~10 us in LAPACK here. Float32
     round-off in the device's Gram matrix is ~1e-7 of its largest eigenvalue, so values near 1
     (where the gain sigma^2 / (sigma^2 + 1) halves) are resolved to ~1 % while sigma_max <~ 1e3.
+    A matrix with a non-finite entry (a member's forecast blew up) gives NaN.
     """
-    lam = np.linalg.eigvalsh(np.asarray(gram, dtype=np.float64))   # ascending Sigma^2
-    return float(np.sqrt(max(lam[lam.shape[0] - min(k, lam.shape[0])], 0.0)))
+    gram = np.asarray(gram, dtype=np.float64)
+    finite = np.isfinite(gram).all(axis=(-2, -1))    # LAPACK: garbage from NaN, an error from inf
+    lam = np.linalg.eigvalsh(np.where(finite[..., None, None], gram, 0.0))   # ascending Sigma^2
+    O = lam.shape[-1]
+    s = np.where(finite, np.sqrt(np.maximum(lam[..., O - min(k, O)], 0.0)), np.nan)
+    return float(s) if s.ndim == 0 else s
 
 
 def _wrapped(d, angle_mask):

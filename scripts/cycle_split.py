@@ -1,8 +1,8 @@
 """Where one EMPC cycle's call goes on this machine, untraced: the host's work around the compiled
-cycle, the input's transfer, and the compiled cycle itself.
+cycle, the input's transfer, the compiled cycle itself and the device's share of it.
 
     python scripts/cycle_split.py [--ensemble 1024] [--integrator rk6] [--forecast-dt 1.0]
-        [--update-method gram] [--repeats 400]
+        [--update-method gram] [--repeats 400] [--hlo FILE]
 
 Times, in turn within each repeat (medians, microseconds):
 
@@ -11,11 +11,19 @@ Times, in turn within each repeat (medians, microseconds):
   read on the host (``step`` without the packing and unpacking in Python);
 * ``compiled, vector on device``: the same with the input already on the device (what a state
   source on the card, e.g. an estimator, would give: no host-to-device transfer of the input);
+* ``compiled, N calls in flight``: N calls on the device-resident input issued before the last
+  is waited for, per call: the device's time for one cycle where it exceeds the host's dispatch
+  (on a GPU, what the kernels cost with the host out of the way). Not where the cycle spans
+  several CPU devices: there tens of such calls in flight deadlock XLA's CPU runtime in the
+  members' all-gather (seen with 50 at E = 100 on two cores; the closed loop has one in flight);
+* ``floor``: a program with the cycle's signature (the same input; outputs of the same sizes
+  and memory kinds) and no work: what the call costs the runtime whatever the cycle does;
 * ``prepare`` and ``finish``: the Python around the call (packing the input vector; unpacking
-  the result and the diagnostic's 12 x 12 eigenvalue solve).
+  the result), alone, and ``finish`` timed right after a call (caches as the closed loop leaves
+  them), beside the diagnostic's 12 x 12 eigenvalue solve, which is off the command path (solved
+  when ``info.weakest_singular`` is read), right after a call.
 
-The compiled cycle's time minus the floor of a trivial call (``scripts/dispatch_floor.py``) is
-its device work and its own dispatch.
+``--hlo FILE`` writes the compiled cycle's optimised HLO (its fusions are the device's kernels).
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ import statistics
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from empc_mj import runtime
@@ -34,6 +43,20 @@ from empc_mj.forecast import ForecastSpec
 from empc_mj.integrate import TABLEAUS
 from empc_mj.model import DEFAULT_MODEL, analyse
 from empc_mj.state import state_to_free_joint
+from empc_mj.update import weakest_singular
+
+IN_FLIGHT = 50
+
+
+def floor_program(fn, u):
+    """A program with ``fn``'s input and outputs (sizes, dtypes, memory kinds) and no work."""
+    outs = jax.eval_shape(fn, u)
+    shardings = fn.lower(u).compile().output_shardings
+
+    def nothing(v):
+        x = v[0].astype(jnp.float32)
+        return tuple(jnp.zeros(o.shape, o.dtype) + x.astype(o.dtype) for o in outs)
+    return jax.jit(nothing, out_shardings=tuple(shardings))
 
 
 def main(argv=None) -> int:
@@ -43,6 +66,7 @@ def main(argv=None) -> int:
     p.add_argument("--forecast-dt", type=float, default=1.0)
     p.add_argument("--update-method", choices=["svd", "gram"], default="gram")
     p.add_argument("--repeats", type=int, default=400)
+    p.add_argument("--hlo", metavar="FILE", help="write the compiled cycle's optimised HLO here")
     a = p.parse_args(argv)
     runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
     vehicle = analyse(DEFAULT_MODEL)
@@ -55,29 +79,55 @@ def main(argv=None) -> int:
     u_dev = jax.device_put(u)
     result = fn(u)
     jax.block_until_ready(result)
+    if a.hlo:
+        with open(a.hlo, "w") as f:
+            f.write(fn.lower(u).compile().as_text())
+    floor = floor_program(fn, u)
+    gram = finish(result)[2].spread_gram
+    k = vehicle.perturbation.shape[1]
 
-    def compiled(arg):                    # the result read on the host, every output ready
-        to_host, forecast_pos = fn(arg)
+    def read(out):                        # the result read on the host, the positions ready
+        to_host, forecast_pos = out
         return np.asarray(to_host), forecast_pos.block_until_ready()
+
+    def in_flight():
+        jax.block_until_ready([fn(u_dev) for _ in range(IN_FLIGHT)])
+
+    def after_a_call(part):               # the call, then ``part`` alone timed
+        def run():
+            read(fn(u))
+            t0 = time.perf_counter()
+            part()
+            return time.perf_counter() - t0
+        return run
     rows = {
         "step (the closed loop's call)":
             lambda: jax.block_until_ready(ctl.step(state, qpos, qvel, goal, key)),
-        "compiled, host vector in, result read": lambda: compiled(u),
-        "compiled, vector on device, result read": lambda: compiled(u_dev),
+        "compiled, host vector in, result read": lambda: read(fn(u)),
+        "compiled, vector on device, result read": lambda: read(fn(u_dev)),
+        **({f"compiled, {IN_FLIGHT} calls in flight (per call)": in_flight}
+           if runtime.member_mesh(a.ensemble) is None else {}),
+        "floor: the cycle's signature, no work, result read": lambda: read(floor(u)),
         "prepare (Python: the input vector)":
             lambda: ctl._cycle.prepare(state, qpos, qvel, goal, key),
-        "finish (Python: unpack, eigenvalues)": lambda: finish(result),
+        "finish (Python: unpack)": lambda: finish(result),
     }
-    times = {name: [] for name in rows}
+    tails = {"finish, right after a call": after_a_call(lambda: finish(result)),
+             "eigenvalue solve alone, right after a call":
+                 after_a_call(lambda: weakest_singular(gram, k))}
+    per_call = {f"compiled, {IN_FLIGHT} calls in flight (per call)": IN_FLIGHT}
+    times = {name: [] for name in [*rows, *tails]}
     with runtime.single_threaded_blas():
-        for _ in range(20):
-            for fn_ in rows.values():
+        for _ in range(10):
+            for fn_ in [*rows.values(), *tails.values()]:
                 fn_()
         for _ in range(a.repeats):
             for name, fn_ in rows.items():
                 t0 = time.perf_counter()
                 fn_()
-                times[name].append(time.perf_counter() - t0)
+                times[name].append((time.perf_counter() - t0) / per_call.get(name, 1))
+            for name, fn_ in tails.items():
+                times[name].append(fn_())
     print(f"machine: {machine()}")
     print(f"E = {a.ensemble}, {a.integrator} at {spec.dt:g} s ({spec.steps} steps), "
           f"{a.update_method} update, {runtime.host_transfers()} result transfer, "

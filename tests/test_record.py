@@ -103,6 +103,17 @@ def test_every_entity_has_one_row_per_cycle(run):
     assert [len(s[0]) for s in strips] == list(range(1, K + 1))       # the path so far
 
 
+def test_logged_gain_health_equals_the_trajectory(run):
+    """The recorder reads the diagnostic each cycle (``CycleInfo.weakest_singular``, solved when
+    read); the trajectory's column comes from one batched solve at the end of the run."""
+    _, _, result, _, entities = run
+    rows = entities["/plots/gain_health/weakest_singular"]["rows"]
+    [name] = [n for n in rows if n != "sim_time"]
+    logged = np.asarray(rows[name], dtype=float).reshape(-1)[np.argsort(rows["sim_time"])]
+    np.testing.assert_allclose(logged, result.trajectory.weakest_singular, rtol=1e-12)
+    assert np.all(logged > 1.0)
+
+
 def test_forecast_honours_record_every(run):
     cfg, _, result, _, entities = run
     K, every = cfg.cycles, cfg.record_every
@@ -169,7 +180,7 @@ def test_waypoints_static_and_closed_recorder(tmp_path):
         forecast[0] = np.nan                       # a member that blew up is left out
         info = CycleInfo(posterior_std=np.full(vehicle.nu, 0.01), prior_sigma=np.array(0.01),
                          forecast_pos=forecast, forecast_mean=np.zeros(12),
-                         weakest_singular=np.array(3.0))
+                         spread_gram=9.0 * np.eye(12), directions=4)   # weakest 3.0
         state = np.zeros(12)
         state[2] = 0.1 * k
         rec.on_cycle(k, 0.25 * k, state, vehicle.trim.copy(), schedule.goal, info, schedule)

@@ -221,3 +221,12 @@ def test_weakest_singular_from_the_gram_matrix_in_float32():
             assert gram.dtype == jnp.float32 and gram.shape == (O, O)
             got = weakest_singular(gram, k)
             assert got == pytest.approx(ref[k - 1], rel=1e-3)
+            # a stack of them (the closed loop's one solve at the end of a run), in one call
+            stack = np.stack([np.asarray(gram), 4.0 * np.asarray(gram)])
+            np.testing.assert_allclose(weakest_singular(stack, k), [got, 2 * got], rtol=1e-6)
+    # a blown-up forecast's matrix is NaN, not LAPACK's garbage (NaN) or its error (inf),
+    # and leaves the others in a stack alone
+    bad = np.stack([np.asarray(gram), np.full((O, O), np.nan), np.full((O, O), np.inf)])
+    got = weakest_singular(bad, 4)
+    assert got[0] == pytest.approx(ref[3], rel=1e-3) and np.isnan(got[1:]).all()
+    assert np.isnan(weakest_singular(bad[1], 4))

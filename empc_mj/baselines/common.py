@@ -215,8 +215,8 @@ def next_state(spread: SpreadRule, state: BaselineState, ctrl, post_std, P) -> B
 
 def cycle_info(post_std, sigma, Z_hat, Z_prior, rho) -> CycleInfo:
     """``CycleInfo`` for a baseline: forecast positions/mean over the rollouts ``Z_hat`` (E, 12),
-    the gain-health Gram matrix from the prior-drawn ensemble ``Z_prior`` (``jit_cycle`` turns it
-    into ``weakest_singular`` on the host)."""
+    the gain-health Gram matrix from the prior-drawn ensemble ``Z_prior`` (``weakest_singular``
+    solves it on the host when read)."""
     return CycleInfo(posterior_std=post_std, prior_sigma=sigma, forecast_pos=Z_hat[:, POS],
                      forecast_mean=Z_hat.mean(axis=0),
                      spread_gram=whitened_gram(Z_prior, rho, jnp.asarray(ANGLE_MASK)))
