@@ -67,6 +67,7 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
     base_key = jax.random.key(config.seed)
     K, nu = config.cycles, vehicle.nu
     rows = {name: [] for name in Trajectory.__dataclass_fields__}
+    grams = []   # each cycle's spread_gram: weakest_singular is solved from them after the loop
     status, message, t = "ok", "", 0.0
     # Compile (or load from the persistent cache) outside the timed loop: the cycle is pure, so
     # a call on the initial state changes nothing.
@@ -91,17 +92,16 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
             for name, value in (("t", t), ("state", x), ("ctrl", ctrl),
                                 ("ctrl_std", info.posterior_std),
                                 ("goal", goal), ("prior_sigma", float(info.prior_sigma)),
-                                ("weakest_singular", info.spread_gram),   # solved below
                                 ("waypoint_index", schedule.index)):
                 rows[name].append(value)
+            grams.append(info.spread_gram)
             if on_cycle is not None:
                 on_cycle(k, t, x, ctrl, goal, info, schedule)
             plant.step(ctrl)
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted at t = {t:.3f} s"
-    if rows["weakest_singular"]:   # the diagnostic off the command path: one batched solve
-        rows["weakest_singular"] = list(weakest_singular(np.stack(rows["weakest_singular"]),
-                                                         info.directions))
+    if grams:                      # the diagnostic off the command path: one batched solve
+        rows["weakest_singular"] = list(weakest_singular(np.stack(grams), info.directions))
     wall = time.perf_counter() - start
     empty = {"state": (0, 12), "ctrl": (0, nu), "ctrl_std": (0, nu), "goal": (0, 12)}
     traj = Trajectory(**{n: np.asarray(v, dtype=int if n == "waypoint_index" else float)

@@ -48,10 +48,11 @@ from empc_mj.update import weakest_singular
 IN_FLIGHT = 50
 
 
-def floor_program(fn, u):
-    """A program with ``fn``'s input and outputs (sizes, dtypes, memory kinds) and no work."""
+def floor_program(fn, compiled, u):
+    """A program with ``fn``'s input and outputs (sizes, dtypes, memory kinds; ``compiled`` is
+    ``fn`` compiled for ``u``) and no work."""
     outs = jax.eval_shape(fn, u)
-    shardings = fn.lower(u).compile().output_shardings
+    shardings = compiled.output_shardings
 
     def nothing(v):
         x = v[0].astype(jnp.float32)
@@ -79,10 +80,11 @@ def main(argv=None) -> int:
     u_dev = jax.device_put(u)
     result = fn(u)
     jax.block_until_ready(result)
+    compiled = fn.lower(u).compile()
     if a.hlo:
         with open(a.hlo, "w") as f:
-            f.write(fn.lower(u).compile().as_text())
-    floor = floor_program(fn, u)
+            f.write(compiled.as_text())
+    floor = floor_program(fn, compiled, u)
     gram = finish(result)[2].spread_gram
     k = vehicle.perturbation.shape[1]
 
@@ -100,13 +102,13 @@ def main(argv=None) -> int:
             part()
             return time.perf_counter() - t0
         return run
+    flight = f"compiled, {IN_FLIGHT} calls in flight (per call)"
     rows = {
         "step (the closed loop's call)":
             lambda: jax.block_until_ready(ctl.step(state, qpos, qvel, goal, key)),
         "compiled, host vector in, result read": lambda: read(fn(u)),
         "compiled, vector on device, result read": lambda: read(fn(u_dev)),
-        **({f"compiled, {IN_FLIGHT} calls in flight (per call)": in_flight}
-           if runtime.member_mesh(a.ensemble) is None else {}),
+        **({flight: in_flight} if runtime.member_mesh(a.ensemble) is None else {}),
         "floor: the cycle's signature, no work, result read": lambda: read(floor(u)),
         "prepare (Python: the input vector)":
             lambda: ctl._cycle.prepare(state, qpos, qvel, goal, key),
@@ -115,7 +117,7 @@ def main(argv=None) -> int:
     tails = {"finish, right after a call": after_a_call(lambda: finish(result)),
              "eigenvalue solve alone, right after a call":
                  after_a_call(lambda: weakest_singular(gram, k))}
-    per_call = {f"compiled, {IN_FLIGHT} calls in flight (per call)": IN_FLIGHT}
+    per_call = {flight: IN_FLIGHT}
     times = {name: [] for name in [*rows, *tails]}
     with runtime.single_threaded_blas():
         for _ in range(10):

@@ -289,6 +289,22 @@ def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
         np.testing.assert_array_equal(split_info.spread_gram, info.spread_gram)
 
 
+def test_the_diagnostic_is_solved_when_read_not_in_the_call(vehicle, monkeypatch):
+    """The command does not wait for the gain-health eigenvalue solve: ``step`` returns without
+    it, and ``info.weakest_singular`` solves ``spread_gram`` each time it is read."""
+    calls = []
+    solve = C.weakest_singular
+    monkeypatch.setattr(C, "weakest_singular", lambda g, k: calls.append(k) or solve(g, k))
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
+    ctl = C.EMPC(vehicle, spec, C.EMPCParams(ensemble=16))
+    qpos, qvel = state_to_free_joint(X0)
+    _, _, info = ctl.step(ctl.init(), qpos, qvel, np.zeros(12), jax.random.key(0))
+    assert calls == [] and info.directions == vehicle.perturbation.shape[1]
+    assert info.weakest_singular == solve(info.spread_gram, info.directions)
+    assert calls == [info.directions]
+    assert info._replace(directions=None).weakest_singular is None
+
+
 def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
     """The cycle's result written to pinned host memory (``runtime.HOST_TRANSFERS = "pinned"``,
     what "auto" picks on a GPU; the CPU backend runs it too) gives exactly what the plain
