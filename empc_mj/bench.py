@@ -175,7 +175,7 @@ def print_table(rows: list[dict]) -> None:
           f"({rows[0]['steps']} steps, {rows[0]['integrator']} on MJX {rows[0]['impl']}, "
           f"{'dynamics ' + rows[0]['dynamics'] + ', ' if rows[0]['integrator'] == 'rk4' else ''}"
           f"unroll {rows[0]['unroll']}, update {rows[0]['update_method']}, "
-          f"{rows[0]['transfers']} result transfer"
+          f"{rows[0]['transfers']} input and result transfer"
           f"{', XLA defaults' if rows[0]['xla_defaults'] else ''}), "
           f"native threads {rows[0]['native_threads']}")
     print(f"forecast error at the horizon vs the plant (C MuJoCo, "

@@ -70,8 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--xla-defaults", action="store_true",
                    help="XLA's default CPU options instead of the forecast's tuned ones")
     b.add_argument("--transfers", choices=TRANSFER_KINDS, default="auto",
-                   help="the cycle's result transfer: through pinned host memory (auto: on a GPU) "
-                        "or a plain device array")
+                   help="the cycle's input and result: through pinned host memory (auto: on a "
+                        "GPU) or a NumPy argument and a plain device array")
     b.add_argument("--repeats", type=int, default=20)
     b.add_argument("--threads", type=int, default=None, help="native rollout threads (default: all cores)")
     b.add_argument("--model", help="MJCF file (default: the paper's quadrotor)")

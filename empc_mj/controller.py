@@ -6,6 +6,7 @@ evosax-style: hyper-parameters (``EMPCParams``) are static and separate from the
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -15,7 +16,7 @@ import numpy as np
 
 from .forecast import ForecastSpec, make_forecast
 from .model import Vehicle
-from .runtime import jit, jit_key, pinned_host
+from .runtime import PinnedSlot, jit, jit_key, pinned_host
 from .sampling import SpreadRule, sample_prior, select
 from .state import ANGLE_MASK, POS
 from .update import empc_update, weakest_singular, whitened_gram
@@ -73,21 +74,26 @@ def jit_cycle(cycle, vehicle: Vehicle):
     transfer, tens of microseconds a buffer: BENCHMARKS.md, "the floor"), as much as a step of
     the forecast, and an eager ``fold_in`` ~0.2 ms on the CPU. So the call takes one host
     vector, of uint32 words: qpos, qvel, the goal, the cycle index and the state's leaves as
-    floats bit-cast into it, then the key's data; and returns one vector (on an accelerator
-    written by the program straight to pinned host memory, ``runtime.pinned_host``) with the
-    command, the spreads, the Gram matrix, the forecast mean and the new state, beside the
-    forecast's positions. The state round-trips through the host bit for bit; the diagnostic's
-    small eigensolver runs on the host, and only when ``info.weakest_singular`` is read, after
-    the command is out (``CycleInfo``). ``call.prepare`` (same
-    arguments) returns the compiled function, that input vector and ``finish``, which turns the
-    function's result into ``call``'s: ``call`` is ``finish(fn(u))``, split for benchmarks.
+    floats bit-cast into it, then the key's data (on an accelerator written into one reused
+    array in pinned host memory that the program copies in itself, ``runtime.PinnedSlot``);
+    and returns one vector (there written by the program straight to pinned host memory,
+    ``runtime.pinned_host``) with the command, the spreads, the Gram matrix, the forecast mean
+    and the new state, beside the forecast's positions. The state round-trips through the host
+    bit for bit; the diagnostic's small eigensolver runs on the host, and only when
+    ``info.weakest_singular`` is read, after the command is out (``CycleInfo``).
+    ``call.prepare`` (same arguments) returns the compiled function (through the slot where
+    there is one), that input vector and ``finish``, which turns the function's result into
+    ``call``'s: ``call`` is ``finish(fn(u))``, split for benchmarks. One call at a time runs
+    through a slot: ``call`` holds a lock until the result is read.
     """
     nq, nv, nu = vehicle.model.nq, vehicle.model.nv, vehicle.nu
     k = vehicle.perturbation.shape[1]
     dtype = np.dtype(jnp.result_type(float))
     words = dtype.itemsize // 4                 # uint32 words per float (1, or 2 under x64)
-    pinned = pinned_host()           # None: a plain device result (runtime.HOST_TRANSFERS)
+    pinned = pinned_host()           # None: NumPy in, a plain device result out (HOST_TRANSFERS)
     compiled: dict = {}              # per layout of the input vector (state, goal, key)
+    slots: dict = {}                 # per layout: the call through its PinnedSlot (if pinned)
+    lock = threading.Lock()          # a slot is rewritten only once the last call's result is in
     last_key: list = [None, None]    # (key, its data): the closed loop passes one key throughout
 
     def build(treedef, shapes, n_goal, key_impl):
@@ -119,8 +125,11 @@ def jit_cycle(cycle, vehicle: Vehicle):
 
         if pinned is None:
             return jit(packed), parts
-        # the program writes the result to pinned host memory; the positions stay on the device
-        return jit(packed, out_shardings=(pinned, pinned.with_memory_kind("device"))), parts
+        # the program copies its input in from pinned host memory and writes its result there;
+        # the positions stay on the device
+        device = pinned.with_memory_kind("device")
+        return jit(lambda u: packed(jax.device_put(u, device)), in_shardings=pinned,
+                   out_shardings=(pinned, device)), parts
 
     def prepare(state, qpos, qvel, goal, key, index: int = 0):
         """(the compiled cycle, its one input vector, ``finish``): ``call`` without the call,
@@ -142,6 +151,11 @@ def jit_cycle(cycle, vehicle: Vehicle):
         floats = np.concatenate([np.ravel(qpos), np.ravel(qvel), goal, [index],
                                  *(np.ravel(leaf) for leaf in leaves)]).astype(dtype)
         fn, parts = compiled[layout]
+        u = np.concatenate([floats.view(np.uint32), key_words])
+        if pinned is not None:
+            if layout not in slots:
+                slots[layout] = _through_slot(fn, PinnedSlot(u.size, np.uint32, pinned))
+            fn = slots[layout]
 
         def finish(result):
             """(ctrl (nu,), new state, info) from the compiled cycle's result."""
@@ -157,13 +171,25 @@ def jit_cycle(cycle, vehicle: Vehicle):
                              forecast_pos=forecast_pos, forecast_mean=part[3].astype(float),
                              spread_gram=gram, directions=k)
             return part[0].astype(float), new_state, info
-        return fn, np.concatenate([floats.view(np.uint32), key_words]), finish
+        return fn, u, finish
 
     def call(state, qpos, qvel, goal, key, index: int = 0):
         fn, u, finish = prepare(state, qpos, qvel, goal, key, index)
-        return finish(fn(u))
+        with lock:          # finish reads the result: the program has read its input by then
+            return finish(fn(u))
     call.prepare = prepare
     return call
+
+
+def _through_slot(program, slot: PinnedSlot):
+    """``program`` fed through ``slot``: a NumPy vector is written into it, a JAX array is put
+    where the slot is (``run.program`` and ``run.slot`` for benchmarks)."""
+    def run(u):
+        if isinstance(u, np.ndarray):
+            return program(slot.write(u))
+        return program(jax.device_put(u, slot.array.sharding))
+    run.program, run.slot = program, slot
+    return run
 
 
 _CACHE: dict = {}

@@ -5,6 +5,7 @@ single-threaded BLAS)."""
 
 from __future__ import annotations
 
+import ctypes
 import os
 from pathlib import Path
 from typing import Callable
@@ -18,7 +19,7 @@ from .errors import UserError
 
 XLA_CPU_TUNING = True   # False: XLA's default CPU options (``empc-mj bench --xla-defaults``)
 TRANSFER_KINDS = ("auto", "pageable", "pinned")
-HOST_TRANSFERS = "auto"   # how the cycle's result comes back: one of TRANSFER_KINDS (``pinned_host``)
+HOST_TRANSFERS = "auto"   # the cycle's input and result: one of TRANSFER_KINDS (``pinned_host``)
 
 
 # Fewer members a device and the split costs more than it saves: on 2 cores the forecast took
@@ -131,14 +132,44 @@ def pinned_host():
 
     On an H100 host a small result written to pinned memory by the program itself came back
     ~0.12 ms sooner than through the staging copy, and the whole cycle at E = 16384 0.4 ms
-    sooner (BENCHMARKS.md); on the CPU it costs a few microseconds more. The input stays a
-    plain NumPy array: putting it in pinned memory first took longer than the transfer saved.
+    sooner (BENCHMARKS.md); on the CPU it costs a few microseconds more. The input comes in
+    through pinned memory as well, in one reused array (``PinnedSlot``, 0.08 ms off the compiled
+    call on an H100): a fresh pinned array a call took longer than the transfer saved.
     """
     if host_transfers() == "pageable":
         return None
     if jax.default_backend() == "cpu" and len(jax.devices()) > 1:   # the cycle spans them all
         return NamedSharding(_all_devices(), PartitionSpec(), memory_kind="pinned_host")
     return jax.sharding.SingleDeviceSharding(jax.devices()[0], memory_kind="pinned_host")
+
+
+class PinnedSlot:
+    """A reusable input vector in pinned host memory (``pinned_host()``), rewritten in place.
+
+    On a GPU a NumPy argument costs each call a staging copy, a host-to-device transfer of its
+    own and an event the program waits on before its first kernel; a program that takes its
+    input in pinned memory copies it in itself, as its first operation. Allocating a pinned
+    array each call costs more than it saves (``pinned_host``), so one array is made once and
+    its bytes are overwritten before each call. That is safe only while no call that reads
+    it is still running: the caller writes the next input after the last call's result has
+    been read (``controller.jit_cycle`` holds a lock from the write to that read). JAX never
+    reads the array itself, so it does not notice the change.
+    """
+
+    def __init__(self, size: int, dtype, sharding):
+        self.array = jax.device_put(np.zeros(size, dtype), sharding)
+        self.nbytes = size * np.dtype(dtype).itemsize
+        # one buffer per device the sharding spans (replicated), each written alike
+        self._pointers = [s.data.unsafe_buffer_pointer() for s in self.array.addressable_shards]
+
+    def write(self, values: np.ndarray) -> jax.Array:
+        """Overwrite the slot with ``values`` (same size and dtype); returns the slot's array."""
+        values = np.ascontiguousarray(values, self.array.dtype)
+        if values.nbytes != self.nbytes:
+            raise ValueError(f"slot holds {self.nbytes} bytes, got {values.nbytes}")
+        for pointer in self._pointers:
+            ctypes.memmove(pointer, values.ctypes.data, self.nbytes)
+        return self.array
 
 
 def jit_key() -> tuple:

@@ -2,16 +2,17 @@
 cycle, the input's transfer, the compiled cycle itself and the device's share of it.
 
     python scripts/cycle_split.py [--ensemble 1024] [--integrator rk6] [--forecast-dt 1.0]
-        [--update-method gram] [--repeats 400] [--hlo FILE]
+        [--update-method gram] [--repeats 400] [--transfers auto] [--hlo FILE]
 
 Times, in turn within each repeat (medians, microseconds):
 
 * ``step``: the closed loop's call (``EMPC.step``), as ``bench``'s cycle column;
 * ``compiled, host vector in``: the compiled cycle on the call's NumPy input vector, its result
   read on the host (``step`` without the packing and unpacking in Python);
-* ``compiled, vector on device``: the same with the input already on the device (what a state
-  source on the card, e.g. an estimator, would give: no host-to-device transfer of the input);
-* ``compiled, N calls in flight``: N calls on the device-resident input issued before the last
+* ``compiled, vector already in ... memory``: the same with the input already where the program
+  reads it (on a GPU the pinned host memory it copies in from, ``runtime.PinnedSlot``; on the
+  CPU the device): no writing or transfer of the input on the host;
+* ``compiled, N calls in flight``: N calls on that input already in place issued before the last
   is waited for, per call: the device's time for one cycle where it exceeds the host's dispatch
   (on a GPU, what the kernels cost with the host out of the way). Not where the cycle spans
   several CPU devices: there tens of such calls in flight deadlock XLA's CPU runtime in the
@@ -23,12 +24,16 @@ Times, in turn within each repeat (medians, microseconds):
   them), beside the diagnostic's 12 x 12 eigenvalue solve, which is off the command path (solved
   when ``info.weakest_singular`` is read), right after a call.
 
+With the result in pinned host memory (on a GPU) one more row reads it straight from its buffer
+(``buffer_copy``, checked equal to ``np.asarray``): a candidate for ``finish``.
+
 ``--hlo FILE`` writes the compiled cycle's optimised HLO (its fusions are the device's kernels).
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import statistics
 import time
 
@@ -55,9 +60,21 @@ def floor_program(fn, compiled, u):
     shardings = compiled.output_shardings
 
     def nothing(v):
-        x = v[0].astype(jnp.float32)
+        x = jax.device_put(v, device)[0].astype(jnp.float32)
         return tuple(jnp.zeros(o.shape, o.dtype) + x.astype(o.dtype) for o in outs)
-    return jax.jit(nothing, out_shardings=tuple(shardings))
+    (into,), _ = compiled.input_shardings
+    device = into.with_memory_kind("device")
+    return jax.jit(nothing, in_shardings=into, out_shardings=tuple(shardings))
+
+
+def buffer_copy(array) -> np.ndarray:
+    """A NumPy copy of a result in pinned host memory read straight from its buffer once it is
+    ready: a candidate for ``finish`` in place of ``np.asarray``, whose device-to-host path a
+    GPU host may pay for although the bytes are in host memory already. Measured here first."""
+    array.block_until_ready()
+    data = array if len(array.sharding.device_set) == 1 else array.addressable_shards[0].data
+    raw = (ctypes.c_char * data.nbytes).from_address(data.unsafe_buffer_pointer())
+    return np.frombuffer(raw, data.dtype).reshape(data.shape).copy()
 
 
 def main(argv=None) -> int:
@@ -67,9 +84,12 @@ def main(argv=None) -> int:
     p.add_argument("--forecast-dt", type=float, default=1.0)
     p.add_argument("--update-method", choices=["svd", "gram"], default="gram")
     p.add_argument("--repeats", type=int, default=400)
+    p.add_argument("--transfers", choices=runtime.TRANSFER_KINDS, default="auto",
+                   help="the call's input and result through pinned host memory (auto: on a GPU)")
     p.add_argument("--hlo", metavar="FILE", help="write the compiled cycle's optimised HLO here")
     a = p.parse_args(argv)
     runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
+    runtime.HOST_TRANSFERS = a.transfers
     vehicle = analyse(DEFAULT_MODEL)
     spec = ForecastSpec(0.25, 4, a.forecast_dt, integrator=a.integrator)
     ctl = EMPC(vehicle, spec, EMPCParams(ensemble=a.ensemble, update_method=a.update_method))
@@ -77,23 +97,27 @@ def main(argv=None) -> int:
     qpos, qvel = state_to_free_joint(np.r_[0, 0, 1, 0.1, -0.1, 0.3, np.zeros(6)])
     goal = np.r_[1.0, 1.0, 1.0, np.zeros(9)]
     fn, u, finish = ctl._cycle.prepare(state, qpos, qvel, goal, key)
-    u_dev = jax.device_put(u)
     result = fn(u)
     jax.block_until_ready(result)
-    compiled = fn.lower(u).compile()
+    # On a GPU the call feeds the program through a reused pinned array (runtime.PinnedSlot)
+    program, slot = getattr(fn, "program", fn), getattr(fn, "slot", None)
+    feed = slot.write if slot is not None else (lambda v: v)    # noqa: E731
+    compiled = program.lower(u).compile()
+    (into,), _ = compiled.input_shardings
+    u_in = jax.device_put(u, into)          # the input already where the program reads it
     if a.hlo:
         with open(a.hlo, "w") as f:
             f.write(compiled.as_text())
-    floor = floor_program(fn, compiled, u)
+    floor = floor_program(program, compiled, u)
     gram = finish(result)[2].spread_gram
     k = vehicle.perturbation.shape[1]
 
-    def read(out):                        # the result read on the host, the positions ready
+    def read(out, copy=np.asarray):       # the result read on the host, the positions ready
         to_host, forecast_pos = out
-        return np.asarray(to_host), forecast_pos.block_until_ready()
+        return copy(to_host), forecast_pos.block_until_ready()
 
     def in_flight():
-        jax.block_until_ready([fn(u_dev) for _ in range(IN_FLIGHT)])
+        jax.block_until_ready([program(u_in) for _ in range(IN_FLIGHT)])
 
     def after_a_call(part):               # the call, then ``part`` alone timed
         def run():
@@ -107,13 +131,19 @@ def main(argv=None) -> int:
         "step (the closed loop's call)":
             lambda: jax.block_until_ready(ctl.step(state, qpos, qvel, goal, key)),
         "compiled, host vector in, result read": lambda: read(fn(u)),
-        "compiled, vector on device, result read": lambda: read(fn(u_dev)),
+        f"compiled, vector already in {into.memory_kind} memory, result read":
+            lambda: read(program(u_in)),
         **({flight: in_flight} if runtime.member_mesh(a.ensemble) is None else {}),
-        "floor: the cycle's signature, no work, result read": lambda: read(floor(u)),
+        "floor: the cycle's signature, no work, result read": lambda: read(floor(feed(u))),
         "prepare (Python: the input vector)":
             lambda: ctl._cycle.prepare(state, qpos, qvel, goal, key),
         "finish (Python: unpack)": lambda: finish(result),
     }
+    if compiled.output_shardings[0].memory_kind == "pinned_host":
+        same = np.array_equal(buffer_copy(fn(u)[0]), np.asarray(fn(u)[0]))
+        print(f"pinned result read from its buffer equals np.asarray: {same}")
+        rows["compiled, host vector in, pinned result read from its buffer"] = \
+            lambda: read(fn(u), copy=buffer_copy)
     tails = {"finish, right after a call": after_a_call(lambda: finish(result)),
              "eigenvalue solve alone, right after a call":
                  after_a_call(lambda: weakest_singular(gram, k))}
@@ -132,7 +162,7 @@ def main(argv=None) -> int:
                 times[name].append(fn_())
     print(f"machine: {machine()}")
     print(f"E = {a.ensemble}, {a.integrator} at {spec.dt:g} s ({spec.steps} steps), "
-          f"{a.update_method} update, {runtime.host_transfers()} result transfer, "
+          f"{a.update_method} update, {runtime.host_transfers()} input and result transfer, "
           f"{a.repeats} repeats")
     for name, t in times.items():
         print(f"{1e6 * statistics.median(t):9.1f} us  {name}")

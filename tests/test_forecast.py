@@ -309,7 +309,8 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
     """The cycle's result written to pinned host memory (``runtime.HOST_TRANSFERS = "pinned"``,
     what "auto" picks on a GPU; the CPU backend runs it too) gives exactly what the plain
     transfer gives: the same command, spreads, Gram matrix and state, and the forecast's
-    positions stay on the device. "auto" is the plain transfer on the CPU."""
+    positions stay on the device; its input, through one pinned array rewritten each call, is
+    each cycle's own. "auto" is the plain transfer on the CPU."""
     from empc_mj import runtime
     params = C.EMPCParams(ensemble=16)
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
@@ -323,10 +324,17 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
         placed.append(kwargs.get("out_shardings"))
         return real_jit(fn, **kwargs)
     monkeypatch.setattr(C, "jit", recording_jit)
+    runs = {}
     for kind in ("pageable", "pinned"):
         monkeypatch.setattr(runtime, "HOST_TRANSFERS", kind)
         ctl = C.EMPC(vehicle, spec, params)
         out[kind] = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(3), 2)
+        # Later cycles with other inputs: the pinned input array, rewritten in place each call
+        # (runtime.PinnedSlot), carries each cycle's own input.
+        state, runs[kind] = out[kind][1], []
+        for i in range(3):
+            ctrl, state, info = ctl.step(state, qpos + 0.01 * i, qvel, goal, jax.random.key(3), i)
+            runs[kind].append((ctrl, state.center, info.spread_gram))
     assert runtime.pinned_host().memory_kind == "pinned_host"
     # The pinned cycle was compiled here (its cache key differs) with its result in pinned host
     # memory and the forecast's positions in device memory.
@@ -339,11 +347,32 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
     assert i1.forecast_pos.sharding.memory_kind == i0.forecast_pos.sharding.memory_kind == "device"
     np.testing.assert_array_equal(np.asarray(i1.forecast_pos), np.asarray(i0.forecast_pos))
     np.testing.assert_array_equal(s1.center, s0.center)
+    for got, want in zip(runs["pinned"], runs["pageable"]):
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g, w)
+    assert not np.array_equal(runs["pinned"][0][0], runs["pinned"][2][0])
     monkeypatch.setattr(runtime, "HOST_TRANSFERS", "auto")
     assert runtime.host_transfers() == "pageable" and runtime.pinned_host() is None
     monkeypatch.setattr(runtime, "HOST_TRANSFERS", "zero-copy")
     with pytest.raises(ValueError, match="HOST_TRANSFERS"):
         runtime.pinned_host()
+
+
+def test_pinned_slot_carries_each_write_to_the_program(monkeypatch):
+    """``runtime.PinnedSlot``: a program declared to read pinned memory sees each write to the
+    one reused array; a vector of another size is refused."""
+    from empc_mj import runtime
+    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "pinned")
+    pinned = runtime.pinned_host()
+    double = jax.jit(lambda w: 2 * jax.device_put(w, pinned.with_memory_kind("device")),
+                     in_shardings=pinned)
+    slot = runtime.PinnedSlot(5, np.uint32, pinned)
+    first = np.asarray(double(slot.write(np.arange(5, dtype=np.uint32))))
+    np.testing.assert_array_equal(first, 2 * np.arange(5))
+    second = double(slot.write(np.arange(10, 15, dtype=np.uint32)))
+    np.testing.assert_array_equal(np.asarray(second), 2 * np.arange(10, 15))
+    with pytest.raises(ValueError, match="slot holds 20 bytes"):
+        slot.write(np.arange(6, dtype=np.uint32))
 
 
 def test_auto_transfers_do_not_pin_under_the_vmm_allocator(monkeypatch):
