@@ -135,9 +135,10 @@ def mjx_overrides(model: mujoco.MjModel) -> list[str]:
 
 def forecast_model(vehicle: Vehicle, spec: ForecastSpec) -> mujoco.MjModel:
     """The controller's copy of the model: the plant's model on the forecast's time grid (with
-    ``mjx_overrides``). With ``integrator="mjx"`` MJX's RK4 advances the free joint's quaternion
-    to second order, C MuJoCo's to fourth: at 50 ms steps the 1 s forecast sits ~3e-5 m from the
-    plant; the default ``"rk4"`` sits ~4e-6 m away at 125 ms steps (see integrate.py)."""
+    ``mjx_overrides``). With ``integrator="mjx"`` MJX's RK4 before mujoco-mjx 4.1 advances the
+    free joint's quaternion to second order, C MuJoCo's to fourth: at 50 ms steps the 1 s
+    forecast sits ~3e-5 m from the plant (from 4.1 both are fourth order); the default ``"rk4"``
+    sits ~4e-6 m away at 125 ms steps (see integrate.py)."""
     model = mujoco.MjModel.from_xml_path(vehicle.path)
     model.opt.timestep = spec.dt
     mjx_overrides(model)

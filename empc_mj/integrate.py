@@ -1,9 +1,11 @@
 """Explicit Runge-Kutta steps over MJX's dynamics, for the forecast: RK4, and a sixth-order
 method for long steps (``TABLEAUS``).
 
-MJX's own RK4 (``mjx.step`` with ``integrator="RK4"``) advances a free joint's quaternion from the
-RK-weighted body rate, which is only second-order accurate in attitude: over a 1 s horizon at
-50 ms steps it sits ~3e-5 m from C MuJoCo's RK4. Here RK4 runs on the position coordinates
+MJX's own RK4 (``mjx.step`` with ``integrator="RK4"``) before mujoco-mjx 4.1 advances a free
+joint's quaternion from the RK-weighted body rate, which is only second-order accurate in
+attitude: over a 1 s horizon at 50 ms steps it sits ~3e-5 m from C MuJoCo's RK4. (From 4.1 it
+integrates orientations as C MuJoCo 4.1 does, Runge-Kutta-Munthe-Kaas, fourth order; the steps
+here stay, for one result across versions, the sixth-order tableau and the lean dynamics.) Here RK4 runs on the position coordinates
 themselves, with the quaternion rate q' = 1/2 q (0, w) as the derivative and the quaternion
 renormalised after the step, so the error is fourth order: ~4e-6 m at 125 ms steps. Each step
 costs the same four evaluations of the dynamics as MJX's RK4; the forecast gets the accuracy of

@@ -4,7 +4,7 @@ compile-time-constant indices rewritten as static slices, additions and concaten
 MJX indexes its model's arrays with NumPy index arrays (body parents, dof addresses, actuator
 sites), so one evaluation of the paper's quadrotor traces 82 gathers and 10 scatters whose
 indices are constants, 45 and 7 of them on the state (the rest on the model's constants); on a
-GPU a gather roots a kernel (26 of the ~160 in the one-step cycle's program are gather fusions)
+GPU a gather roots a kernel (27 of the 161 in the one-step cycle's program are gather fusions)
 and a scatter ends one. ``static_indexing(fn)`` re-traces ``fn``, folds everything computed from
 constants (the index arithmetic, the model's own gathers) and replaces the state's gathers and
 scatters with static slices of their flattened operands: no gather or scatter is left, and the

@@ -6,12 +6,15 @@ is checked against C MuJoCo's ``mj_step`` RK4 on the same grid and against the p
 
 References: C MuJoCo (float64) on ``forecast_model`` (same model, same dt = 0.05 s): (1) its own
 ``mj_step`` (RK4); (2) the same physics (``mj_forward`` accelerations) integrated by the RK4
-scheme MJX implements (classical RK4 with the quaternion advanced by the exponential map of the
-RK-weighted body rate, ``mj_integratePos``), which isolates MJX's float32 arithmetic from the
-choice of integrator; (3) the plant (C MuJoCo, RK4 at 5 ms) for the cost of the coarse grid.
+scheme MJX implements, which isolates MJX's float32 arithmetic from the choice of integrator:
+before mujoco-mjx 4.1, classical RK4 with the quaternion advanced by the exponential map of the
+RK-weighted body rate (``mj_integratePos``; second order in attitude); from 4.1 MJX integrates
+orientations as C MuJoCo 4.1 does (Runge-Kutta-Munthe-Kaas, fourth order), so its scheme is C's
+``mj_step`` itself; (3) the plant (C MuJoCo, RK4 at 5 ms) for the cost of the coarse grid.
 """
 
 import dataclasses
+import importlib.metadata
 import json
 import os
 import re
@@ -33,6 +36,8 @@ from empc_mj.state import free_joint_to_state, state_to_free_joint, wrap_error
 X0 = np.array([0.3, -0.2, 1.5, 0.2, -0.15, 0.7, 0.8, -0.4, 0.3, 0.3, -0.2, 0.25])  # tilted, moving
 E = 8
 RK4_A, RK4_B = (0.5, 0.5, 1.0), (1 / 6, 1 / 3, 1 / 3, 1 / 6)
+# mujoco-mjx 4.1 integrates orientations in RK4 as C MuJoCo 4.1 does (see the module docstring)
+MJX_RKMK = tuple(int(x) for x in importlib.metadata.version("mujoco-mjx").split(".")[:2]) >= (4, 1)
 
 
 def rel_err(states, ref):
@@ -55,6 +60,8 @@ def rollout(model, qpos, qvel, U, substeps, periods, step):
 
 def mjx_scheme_step(model, data):
     """One RK4 step as MJX's ``rungekutta4`` takes it, with C MuJoCo's derivatives."""
+    if MJX_RKMK:                   # the same scheme as C MuJoCo's own RK4
+        return mujoco.mj_step(model, data)
     h, q0, v0 = model.opt.timestep, data.qpos.copy(), data.qvel.copy()
     mujoco.mj_forward(model, data)
     V, F = [v0], [data.qacc.copy()]
@@ -123,9 +130,10 @@ def test_forecast_matches_c_physics_in_float32(case):
 
 
 def test_forecast_close_to_c_mj_step(case):
-    """Against C ``mj_step`` at the same dt the gap is the integrators', not float32's: MJX's
-    quaternion update in RK4 is second-order accurate, C MuJoCo's is fourth-order. Measured
-    7e-5 relative at dt = 0.05 s over 1 s (and no smaller under x64); bounded here at 5e-4."""
+    """Against C ``mj_step`` at the same dt the gap is the integrators', not float32's: before
+    mujoco-mjx 4.1 MJX's quaternion update in RK4 is second-order accurate, C MuJoCo's is
+    fourth-order. Measured 7e-5 relative at dt = 0.05 s over 1 s (and no smaller under x64);
+    bounded here at 5e-4. From 4.1 the two are one scheme: 6.5e-7 (float32)."""
     err = rel_err(case["mjx"], case["c_step"])
     print(f"MJX float32 vs C mj_step: max rel err {err.max():.2e}, "
           f"per period {err.max(axis=(0, 2))}")
@@ -135,7 +143,7 @@ def test_forecast_close_to_c_mj_step(case):
 def test_forecast_matches_c_mj_step_at_plant_dt(vehicle, case):
     """On the plant's own grid (RK4, 5 ms) the MJX forecast equals C MuJoCo's ``mj_step``
     rollouts of the same member commands to 1e-5 relative: MJX's second-order quaternion
-    update costs ~2e-6 there (measured), float32 ~1e-6."""
+    update (before mujoco-mjx 4.1) costs ~2e-6 there (measured), float32 ~1e-6."""
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=vehicle.model.opt.timestep,
                         integrator="mjx")
     assert spec.substeps == 50
@@ -171,7 +179,7 @@ def test_forecast_gap_is_not_float32(case):
     after float32 traces breaks MJX lowering in this JAX): it matches the same-scheme C
     reference to 1e-10 (round-off; measured 2e-15), and its gap to ``mj_step`` equals the
     float32 one within 3e-6 (a few float32 errors, measured 3e-7), so that gap is the
-    integrator's, not the precision's."""
+    integrator's, not the precision's (from mujoco-mjx 4.1, one scheme, both gaps round-off)."""
     env = dict(os.environ, JAX_ENABLE_X64="1")
     res = subprocess.run([sys.executable, "-c", X64_SCRIPT,
                           str(Path(__file__).parent), json.dumps(case["U"].tolist())],
