@@ -157,7 +157,8 @@ class PinnedSlot:
     """
 
     def __init__(self, size: int, dtype, sharding):
-        self.array = jax.device_put(np.zeros(size, dtype), sharding)
+        # ready before the first write: the zeros' own copy must not land after it
+        self.array = jax.device_put(np.zeros(size, dtype), sharding).block_until_ready()
         self.nbytes = size * np.dtype(dtype).itemsize
         # one buffer per device the sharding spans (replicated), each written alike
         self._pointers = [s.data.unsafe_buffer_pointer() for s in self.array.addressable_shards]
