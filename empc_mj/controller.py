@@ -83,8 +83,8 @@ def jit_cycle(cycle, vehicle: Vehicle):
     ``info.weakest_singular`` is read, after the command is out (``CycleInfo``).
     ``call.prepare`` (same arguments) returns the compiled function (through the slot where
     there is one), that input vector and ``finish``, which turns the function's result into
-    ``call``'s: ``call`` is ``finish(fn(u))``, split for benchmarks. One call at a time runs
-    through a slot: ``call`` holds a lock until the result is read.
+    ``call``'s: ``call`` is ``finish(fn(u))``, split for benchmarks. Calls run one at a time:
+    ``call`` holds a lock from ``prepare`` until the result is read.
     """
     nq, nv, nu = vehicle.model.nq, vehicle.model.nv, vehicle.nu
     k = vehicle.perturbation.shape[1]
@@ -93,7 +93,7 @@ def jit_cycle(cycle, vehicle: Vehicle):
     pinned = pinned_host()           # None: NumPy in, a plain device result out (HOST_TRANSFERS)
     compiled: dict = {}              # per layout of the input vector (state, goal, key)
     slots: dict = {}                 # per layout: the call through its PinnedSlot (if pinned)
-    lock = threading.Lock()          # a slot is rewritten only once the last call's result is in
+    lock = threading.Lock()          # one call at a time (``call``)
     last_key: list = [None, None]    # (key, its data): the closed loop passes one key throughout
 
     def build(treedef, shapes, n_goal, key_impl):
@@ -174,20 +174,20 @@ def jit_cycle(cycle, vehicle: Vehicle):
         return fn, u, finish
 
     def call(state, qpos, qvel, goal, key, index: int = 0):
-        fn, u, finish = prepare(state, qpos, qvel, goal, key, index)
-        with lock:          # finish reads the result: the program has read its input by then
+        # one call at a time from the write of the slot to the read of the result (the program
+        # has read its input by then); prepare's caches are shared too
+        with lock:
+            fn, u, finish = prepare(state, qpos, qvel, goal, key, index)
             return finish(fn(u))
     call.prepare = prepare
     return call
 
 
 def _through_slot(program, slot: PinnedSlot):
-    """``program`` fed through ``slot``: a NumPy vector is written into it, a JAX array is put
-    where the slot is (``run.program`` and ``run.slot`` for benchmarks)."""
+    """``program`` fed through ``slot``: its input vector (a JAX array comes to the host first)
+    is written into it (``run.program`` and ``run.slot`` for benchmarks)."""
     def run(u):
-        if isinstance(u, np.ndarray):
-            return program(slot.write(u))
-        return program(jax.device_put(u, slot.array.sharding))
+        return program(slot.write(np.asarray(u)))
     run.program, run.slot = program, slot
     return run
 

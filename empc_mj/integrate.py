@@ -5,7 +5,8 @@ MJX's own RK4 (``mjx.step`` with ``integrator="RK4"``) before mujoco-mjx 4.1 adv
 joint's quaternion from the RK-weighted body rate, which is only second-order accurate in
 attitude: over a 1 s horizon at 50 ms steps it sits ~3e-5 m from C MuJoCo's RK4. (From 4.1 it
 integrates orientations as C MuJoCo 4.1 does, Runge-Kutta-Munthe-Kaas, fourth order; the steps
-here stay, for one result across versions, the sixth-order tableau and the lean dynamics.) Here RK4 runs on the position coordinates
+here are kept for the same result on every version, the sixth-order tableau and the lean
+dynamics, none of which ``mjx.step`` offers.) Here RK4 runs on the position coordinates
 themselves, with the quaternion rate q' = 1/2 q (0, w) as the derivative and the quaternion
 renormalised after the step, so the error is fourth order: ~4e-6 m at 125 ms steps. Each step
 costs the same four evaluations of the dynamics as MJX's RK4; the forecast gets the accuracy of

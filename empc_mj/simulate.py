@@ -100,8 +100,13 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
             plant.step(ctrl)
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted at t = {t:.3f} s"
-    if grams:                      # the diagnostic off the command path: one batched solve
-        rows["weakest_singular"] = list(weakest_singular(np.stack(grams), info.directions))
+    # The diagnostic off the command path: one batched solve. A controller that gives no Gram
+    # matrix (a custom one passed in) gets NaN, not an error that would lose the run's rows.
+    if grams and all(g is not None for g in grams):
+        k = vehicle.perturbation.shape[1]
+        rows["weakest_singular"] = list(weakest_singular(np.stack(grams), k))
+    else:
+        rows["weakest_singular"] = [np.nan] * len(grams)
     wall = time.perf_counter() - start
     empty = {"state": (0, 12), "ctrl": (0, nu), "ctrl_std": (0, nu), "goal": (0, 12)}
     traj = Trajectory(**{n: np.asarray(v, dtype=int if n == "waypoint_index" else float)

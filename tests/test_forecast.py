@@ -343,6 +343,9 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
         for i in range(3):
             ctrl, state, info = ctl.step(state, qpos + 0.01 * i, qvel, goal, jax.random.key(3), i)
             runs[kind].append((ctrl, state.center, info.spread_gram))
+        # the split call takes its input vector as NumPy or as a JAX array, through the slot too
+        fn, u, finish = ctl._cycle.prepare(state, qpos, qvel, goal, jax.random.key(3), 5)
+        runs[kind].append((finish(fn(u))[0], finish(fn(jax.device_put(u)))[0]))
     assert runtime.pinned_host().memory_kind == "pinned_host"
     # The pinned cycle was compiled here (its cache key differs) with its result in pinned host
     # memory and the forecast's positions in device memory.
@@ -358,6 +361,7 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
     for got, want in zip(runs["pinned"], runs["pageable"]):
         for g, w in zip(got, want):
             np.testing.assert_array_equal(g, w)
+    np.testing.assert_array_equal(*runs["pinned"][-1])
     assert not np.array_equal(runs["pinned"][0][0], runs["pinned"][2][0])
     monkeypatch.setattr(runtime, "HOST_TRANSFERS", "auto")
     assert runtime.host_transfers() == "pageable" and runtime.pinned_host() is None

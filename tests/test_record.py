@@ -11,6 +11,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from empc_mj.controller import CycleInfo
+from empc_mj.controllers import build_controller
 from empc_mj.goals import GoalSchedule
 from empc_mj.model import analyse
 from empc_mj.record import Recorder, attitude_xyzw, rotor_positions
@@ -112,6 +113,33 @@ def test_logged_gain_health_equals_the_trajectory(run):
     logged = np.asarray(rows[name], dtype=float).reshape(-1)[np.argsort(rows["sim_time"])]
     np.testing.assert_allclose(logged, result.trajectory.weakest_singular, rtol=1e-12)
     assert np.all(logged > 1.0)
+
+
+def test_a_controller_without_the_diagnostic_still_gives_its_run(run):
+    """A controller passed to ``simulate`` whose info lacks the Gram matrix flies the same run
+    with NaN for the diagnostic (no error after the loop that would lose the rows); one that
+    lacks only ``directions`` gets the diagnostic from the vehicle's."""
+    cfg, vehicle, result, _, _ = run
+    inner = build_controller(cfg, vehicle)
+
+    class Stripped:
+        def __init__(self, **missing):
+            self.missing = missing
+
+        def init(self):
+            return inner.init()
+
+        def step(self, *args):
+            ctrl, state, info = inner.step(*args)
+            return ctrl, state, info._replace(**self.missing)
+    bare = simulate(cfg, vehicle=vehicle, controller=Stripped(spread_gram=None, directions=None))
+    assert bare.status == "ok"
+    np.testing.assert_array_equal(bare.trajectory.ctrl, result.trajectory.ctrl)
+    assert bare.trajectory.weakest_singular.shape == result.trajectory.weakest_singular.shape
+    assert np.all(np.isnan(bare.trajectory.weakest_singular))
+    no_k = simulate(cfg, vehicle=vehicle, controller=Stripped(directions=None))
+    np.testing.assert_array_equal(no_k.trajectory.weakest_singular,
+                                  result.trajectory.weakest_singular)
 
 
 def test_forecast_honours_record_every(run):
