@@ -6,6 +6,8 @@ evosax-style: hyper-parameters (``EMPCParams``) are static and separate from the
 
 from __future__ import annotations
 
+import itertools
+import math
 import threading
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -16,7 +18,7 @@ import numpy as np
 
 from .forecast import ForecastSpec, make_forecast
 from .model import Vehicle
-from .runtime import PinnedSlot, jit, jit_key, pinned_host
+from .runtime import PinnedSlot, jit, jit_key, pinned_host, read_host
 from .sampling import SpreadRule, sample_prior, select
 from .state import ANGLE_MASK, POS
 from .update import empc_update, weakest_singular, whitened_gram
@@ -80,34 +82,82 @@ def jit_cycle(cycle, vehicle: Vehicle):
     ``runtime.pinned_host``) with the command, the spreads, the Gram matrix, the forecast mean
     and the new state, beside the forecast's positions. The state round-trips through the host
     bit for bit; the diagnostic's small eigensolver runs on the host, and only when
-    ``info.weakest_singular`` is read, after the command is out (``CycleInfo``).
+    ``info.weakest_singular`` is read, after the command is out (``CycleInfo``). The Python
+    around the call only copies numbers into and out of vectors laid out once per layout
+    (``_Packing``).
+
     ``call.prepare`` (same arguments) returns the compiled function (through the slot where
-    there is one), that input vector and ``finish``, which turns the function's result into
-    ``call``'s: ``call`` is ``finish(fn(u))``, split for benchmarks. Calls run one at a time:
-    ``call`` holds a lock from ``prepare`` until the result is read.
+    there is one), that input vector (reused: valid until the next ``prepare``) and
+    ``finish``, which turns the function's result into ``call``'s: ``call`` is
+    ``finish(fn(u))``, split for benchmarks. Calls run one at a time: ``call`` holds a lock
+    from ``prepare`` until the result is read.
     """
-    nq, nv, nu = vehicle.model.nq, vehicle.model.nv, vehicle.nu
+    nq, nv = vehicle.model.nq, vehicle.model.nv
     k = vehicle.perturbation.shape[1]
     dtype = np.dtype(jnp.result_type(float))
-    words = dtype.itemsize // 4                 # uint32 words per float (1, or 2 under x64)
     pinned = pinned_host()           # None: NumPy in, a plain device result out (HOST_TRANSFERS)
-    compiled: dict = {}              # per layout of the input vector (state, goal, key)
-    slots: dict = {}                 # per layout: the call through its PinnedSlot (if pinned)
+    packings: dict = {}              # per layout of the input vector (state, goal, key)
     lock = threading.Lock()          # one call at a time (``call``)
     last_key: list = [None, None]    # (key, its data): the closed loop passes one key throughout
 
-    def build(treedef, shapes, n_goal, key_impl):
-        """(the compiled call, the sizes of the result's parts, known once it is traced)."""
-        sizes = [int(np.prod(sh, dtype=int)) for sh in shapes]
-        parts: list = []
-        n_float = nq + nv + n_goal + 1 + sum(sizes)
+    def prepare(state, qpos, qvel, goal, key, index: int = 0):
+        """(the compiled cycle, its one input vector, ``finish``): ``call`` without the call,
+        so that benchmarks can time the host's work around it (``scripts/cycle_split.py``)."""
+        if not 0 <= index < MAX_CYCLE_INDEX:
+            raise ValueError(f"cycle index must be in [0, {MAX_CYCLE_INDEX}), got {index}")
+        leaves, treedef = jax.tree_util.tree_flatten(state)
+        if last_key[0] is not key:                   # key_data is an eager device call
+            typed = jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+            data = jax.random.key_data(key) if typed else key
+            impl = jax.random.key_impl(key) if typed else None
+            last_key[:] = key, (np.asarray(data, np.uint32).ravel(), impl)
+        key_words, impl = last_key[1]
+        goal = np.ravel(goal)
+        layout = (treedef, tuple(np.shape(leaf) for leaf in leaves), goal.size, impl)
+        packing = packings.get(layout)
+        if packing is None:
+            packing = packings[layout] = _Packing(cycle, layout, nq, nv, dtype, key_words.size,
+                                                  pinned, k)
+        packing.fill(qpos, qvel, goal, index, leaves, key_words)
+        return packing.fn, packing.u, packing.finish
 
-        def packed(u):                                       # (n_float * words + key words,)
+    def call(state, qpos, qvel, goal, key, index: int = 0):
+        # one call at a time from the writes into the reused vectors to the read of the result
+        # (the program has read its input by then); prepare's caches are shared too
+        with lock:
+            fn, u, finish = prepare(state, qpos, qvel, goal, key, index)
+            return finish(fn(u))
+    call.prepare = prepare
+    return call
+
+
+class _Packing:
+    """One layout of ``jit_cycle``'s call (the state's tree and leaf shapes, the goal's size,
+    the key's kind): the compiled cycle, one reused input vector with a NumPy view for each
+    argument, and where each part of the result lies, so that the Python around a call copies
+    numbers and slices (it took ~0.25 ms a cycle on a GPU host building fresh arrays)."""
+
+    def __init__(self, cycle, layout, nq: int, nv: int, dtype, n_key: int, pinned, k: int):
+        treedef, shapes, n_goal, key_impl = layout
+        self.treedef, self.shapes, self.k = treedef, shapes, k
+        words = dtype.itemsize // 4                 # uint32 words per float (1, or 2 under x64)
+        sizes = [int(np.prod(sh, dtype=int)) for sh in shapes]
+        n_float = nq + nv + n_goal + 1 + sum(sizes)
+        self.u = np.zeros(n_float * words + n_key, np.uint32)      # the call's one input
+        f = self.u[:n_float * words].view(dtype)
+        self.qpos, self.qvel = f[:nq], f[nq:nq + nv]
+        self.goal, self.index = f[nq + nv:nq + nv + n_goal], f[nq + nv + n_goal:][:1]
+        at = list(itertools.accumulate([nq + nv + n_goal + 1, *sizes]))   # each leaf's start
+        self.leaves = [f[a:a + n].reshape(sh) for a, n, sh in zip(at, sizes, shapes)]
+        self.key, self.key_words = self.u[n_float * words:], None
+        self.parts: list = []                      # the result's part sizes, known once traced
+        self.slices = None
+
+        def packed(u):                                       # (n_float * words + n_key,)
             f = u[:n_float * words]
             f = jax.lax.bitcast_convert_type(f.reshape(-1, words) if words > 1 else f, dtype)
             qpos, qvel, goal = f[:nq], f[nq:nq + nv], f[nq + nv:nq + nv + n_goal]
             index = f[nq + nv + n_goal].astype(jnp.uint32)
-            at = np.cumsum([nq + nv + n_goal + 1] + sizes)
             state = treedef.unflatten([f[a:a + n].reshape(sh)
                                        for a, n, sh in zip(at, sizes, shapes)])
             key = u[n_float * words:]
@@ -120,67 +170,42 @@ def jit_cycle(cycle, vehicle: Vehicle):
             back = [jnp.ravel(a).astype(dtype) for a in (ctrl, info.posterior_std,
                                                          info.prior_sigma, info.forecast_mean,
                                                          info.spread_gram, *new_leaves)]
-            parts[:] = [a.size for a in back]
+            self.parts[:] = [a.size for a in back]
             return jnp.concatenate(back), info.forecast_pos
 
         if pinned is None:
-            return jit(packed), parts
-        # the program copies its input in from pinned host memory and writes its result there;
-        # the positions stay on the device
-        device = pinned.with_memory_kind("device")
-        return jit(lambda u: packed(jax.device_put(u, device)), in_shardings=pinned,
-                   out_shardings=(pinned, device)), parts
+            self.fn = jit(packed)
+        else:   # the program copies its input in from pinned host memory and writes its result
+            # there; the positions stay on the device
+            device = pinned.with_memory_kind("device")
+            program = jit(lambda u: packed(jax.device_put(u, device)), in_shardings=pinned,
+                          out_shardings=(pinned, device))
+            self.fn = _through_slot(program, PinnedSlot(self.u.size, np.uint32, pinned))
 
-    def prepare(state, qpos, qvel, goal, key, index: int = 0):
-        """(the compiled cycle, its one input vector, ``finish``): ``call`` without the call,
-        so that benchmarks can time the host's work around it (``scripts/cycle_split.py``)."""
-        if not 0 <= index < MAX_CYCLE_INDEX:
-            raise ValueError(f"cycle index must be in [0, {MAX_CYCLE_INDEX}), got {index}")
-        leaves, treedef = jax.tree_util.tree_flatten(state)
-        leaves = [np.asarray(leaf, dtype) for leaf in leaves]
-        if last_key[0] is not key:                   # key_data is an eager device call
-            typed = jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
-            data = jax.random.key_data(key) if typed else key
-            impl = jax.random.key_impl(key) if typed else None
-            last_key[:] = key, (np.asarray(data, np.uint32).ravel(), impl)
-        key_words, impl = last_key[1]
-        goal = np.ravel(goal)
-        layout = (treedef, tuple(leaf.shape for leaf in leaves), goal.size, impl)
-        if layout not in compiled:
-            compiled[layout] = build(*layout)
-        floats = np.concatenate([np.ravel(qpos), np.ravel(qvel), goal, [index],
-                                 *(np.ravel(leaf) for leaf in leaves)]).astype(dtype)
-        fn, parts = compiled[layout]
-        u = np.concatenate([floats.view(np.uint32), key_words])
-        if pinned is not None:
-            if layout not in slots:
-                slots[layout] = _through_slot(fn, PinnedSlot(u.size, np.uint32, pinned))
-            fn = slots[layout]
+    def fill(self, qpos, qvel, goal, index: int, leaves, key_words) -> None:
+        """Write one call's arguments into the input vector (the key's only when it changed)."""
+        self.qpos[:], self.qvel[:], self.goal[:], self.index[0] = qpos, qvel, goal, index
+        for view, leaf in zip(self.leaves, leaves):
+            view[...] = leaf
+        if self.key_words is not key_words:
+            self.key[:], self.key_words = key_words, key_words
 
-        def finish(result):
-            """(ctrl (nu,), new state, info) from the compiled cycle's result."""
-            to_host, forecast_pos = result
-            to_host = np.asarray(to_host)                               # the one transfer back
-            at = np.cumsum([0, *parts])
-            part = [to_host[a:b] for a, b in zip(at[:-1], at[1:])]
-            new_state = treedef.unflatten([p.reshape(leaf.shape)
-                                           for p, leaf in zip(part[5:], leaves)])
-            O = int(round(np.sqrt(part[4].size)))
-            gram = part[4].astype(float).reshape(O, O)
-            info = CycleInfo(posterior_std=part[1].astype(float), prior_sigma=float(part[2][0]),
-                             forecast_pos=forecast_pos, forecast_mean=part[3].astype(float),
-                             spread_gram=gram, directions=k)
-            return part[0].astype(float), new_state, info
-        return fn, u, finish
-
-    def call(state, qpos, qvel, goal, key, index: int = 0):
-        # one call at a time from the write of the slot to the read of the result (the program
-        # has read its input by then); prepare's caches are shared too
-        with lock:
-            fn, u, finish = prepare(state, qpos, qvel, goal, key, index)
-            return finish(fn(u))
-    call.prepare = prepare
-    return call
+    def finish(self, result):
+        """(ctrl (nu,), new state, info) from the compiled cycle's result."""
+        to_host, forecast_pos = result
+        to_host = read_host(to_host)                                   # the one transfer back
+        if self.slices is None:               # Python ints: NumPy's cost microseconds here
+            at = [0, *itertools.accumulate(self.parts)]
+            self.slices = [slice(a, b) for a, b in zip(at[:-1], at[1:])]
+            self.gram_shape = (round(math.sqrt(self.parts[4])),) * 2
+        ctrl, post_std, prior, mean, gram, *state = self.slices
+        floats = to_host[:gram.stop].astype(float)
+        new_state = self.treedef.unflatten([to_host[s].reshape(sh)
+                                            for s, sh in zip(state, self.shapes)])
+        info = CycleInfo(posterior_std=floats[post_std], prior_sigma=float(floats[prior.start]),
+                         forecast_pos=forecast_pos, forecast_mean=floats[mean],
+                         spread_gram=floats[gram].reshape(self.gram_shape), directions=self.k)
+        return floats[ctrl], new_state, info
 
 
 def _through_slot(program, slot: PinnedSlot):
@@ -245,3 +270,4 @@ class EMPC:
         """One control cycle from the plant's qpos/qvel with ``fold_in(key, index)``; returns
         (ctrl (nu,) NumPy, state, info) (``jit_cycle``)."""
         return self._cycle(state, qpos, qvel, goal, key, index)
+

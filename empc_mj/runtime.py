@@ -20,6 +20,10 @@ from .errors import UserError
 XLA_CPU_TUNING = True   # False: XLA's default CPU options (``empc-mj bench --xla-defaults``)
 TRANSFER_KINDS = ("auto", "pageable", "pinned")
 HOST_TRANSFERS = "auto"   # the cycle's input and result: one of TRANSFER_KINDS (``pinned_host``)
+PINNED_READS = ("asarray", "buffer")
+PINNED_READ = "asarray"   # how a result in pinned host memory comes to NumPy (``read_host``)
+RESULT_WAITS = ("block", "poll")
+RESULT_WAIT = "block"     # how the host waits for a result off the CPU backend (``read_host``)
 
 
 # Fewer members a device and the split costs more than it saves: on 2 cores the forecast took
@@ -171,6 +175,28 @@ class PinnedSlot:
         for pointer in self._pointers:
             ctypes.memmove(pointer, values.ctypes.data, self.nbytes)
         return self.array
+
+
+def read_host(array) -> np.ndarray:
+    """A compiled call's result as NumPy.
+
+    ``RESULT_WAIT = "poll"``: off the CPU backend the host polls until the result is ready
+    rather than sleeping in the runtime's wait (a woken thread on a virtual machine may take
+    long to run again, and runs on cold caches). ``PINNED_READ = "buffer"``: a result in pinned
+    host memory is copied straight from its buffer once ready, where ``np.asarray`` may take the
+    runtime's device-to-host path although the bytes are in host memory already."""
+    if PINNED_READ not in PINNED_READS or RESULT_WAIT not in RESULT_WAITS:
+        raise ValueError(f"PINNED_READ must be one of {PINNED_READS} and RESULT_WAIT one of "
+                         f"{RESULT_WAITS}, got {PINNED_READ!r} and {RESULT_WAIT!r}")
+    if RESULT_WAIT == "poll" and jax.default_backend() != "cpu":   # the CPU computes in it
+        while not array.is_ready():
+            pass
+    if PINNED_READ == "asarray" or array.sharding.memory_kind != "pinned_host":
+        return np.asarray(array)
+    array.block_until_ready()
+    data = array.addressable_shards[0].data if len(array.sharding.device_set) > 1 else array
+    raw = (ctypes.c_char * data.nbytes).from_address(data.unsafe_buffer_pointer())
+    return np.frombuffer(raw, data.dtype).reshape(data.shape).copy()
 
 
 def jit_key() -> tuple:

@@ -7,8 +7,11 @@ cycle, the input's transfer, the compiled cycle itself and the device's share of
 Times, in turn within each repeat (medians, microseconds):
 
 * ``step``: the closed loop's call (``EMPC.step``), as ``bench``'s cycle column;
+* ``step, chained``: ``step`` as the closed loop calls it, each cycle's state fed to the next
+  and its result held until the next (its buffers' addresses then differ from the last call's);
 * ``compiled, host vector in``: the compiled cycle on the call's NumPy input vector, its result
-  read on the host (``step`` without the packing and unpacking in Python);
+  read on the host (``step`` without the packing and unpacking in Python), and again with the
+  last result held until the next call;
 * ``compiled, vector already in ... memory``: the same with the input already where the program
   reads it (on a GPU the pinned host memory it copies in from, ``runtime.PinnedSlot``; on the
   CPU the device): no writing or transfer of the input on the host;
@@ -24,8 +27,9 @@ Times, in turn within each repeat (medians, microseconds):
   them), beside the diagnostic's 12 x 12 eigenvalue solve, which is off the command path (solved
   when ``info.weakest_singular`` is read), right after a call.
 
-With the result in pinned host memory (on a GPU) one more row reads it straight from its buffer
-(``buffer_copy``, checked equal to ``np.asarray``): a candidate for ``finish``.
+Rows ``step, RESULT_WAIT ..., PINNED_READ ...`` time the closed loop's call under the other
+settings of ``runtime.read_host`` (how the host waits for the result and reads it), each checked
+to give the same command.
 
 ``--hlo FILE`` writes the compiled cycle's optimised HLO (its fusions are the device's kernels).
 """
@@ -33,7 +37,8 @@ With the result in pinned host memory (on a GPU) one more row reads it straight 
 from __future__ import annotations
 
 import argparse
-import ctypes
+import functools
+import itertools
 import statistics
 import time
 
@@ -65,16 +70,6 @@ def floor_program(fn, compiled, u):
     (into,), _ = compiled.input_shardings
     device = into.with_memory_kind("device")
     return jax.jit(nothing, in_shardings=into, out_shardings=tuple(shardings))
-
-
-def buffer_copy(array) -> np.ndarray:
-    """A NumPy copy of a result in pinned host memory read straight from its buffer once it is
-    ready: a candidate for ``finish`` in place of ``np.asarray``, whose device-to-host path a
-    GPU host may pay for although the bytes are in host memory already. Measured here first."""
-    array.block_until_ready()
-    data = array if len(array.sharding.device_set) == 1 else array.addressable_shards[0].data
-    raw = (ctypes.c_char * data.nbytes).from_address(data.unsafe_buffer_pointer())
-    return np.frombuffer(raw, data.dtype).reshape(data.shape).copy()
 
 
 def main(argv=None) -> int:
@@ -126,11 +121,23 @@ def main(argv=None) -> int:
             part()
             return time.perf_counter() - t0
         return run
+    held = {"compiled": None, "step": (state, None)}
+
+    def compiled_held():                  # the call, its last result alive till the next call
+        out = fn(u)
+        read(out)
+        held["compiled"] = out
+
+    def step_held():                      # the closed loop: state chained, the last info alive
+        _, new_state, info = ctl.step(held["step"][0], qpos, qvel, goal, key)
+        held["step"] = (new_state, jax.block_until_ready(info))
     flight = f"compiled, {IN_FLIGHT} calls in flight (per call)"
     rows = {
         "step (the closed loop's call)":
             lambda: jax.block_until_ready(ctl.step(state, qpos, qvel, goal, key)),
+        "step, chained, the last result alive (as in the closed loop)": step_held,
         "compiled, host vector in, result read": lambda: read(fn(u)),
+        "compiled, host vector in, result read, the last result alive": compiled_held,
         f"compiled, vector already in {into.memory_kind} memory, result read":
             lambda: read(program(u_in)),
         **({flight: in_flight} if runtime.member_mesh(a.ensemble) is None else {}),
@@ -139,11 +146,24 @@ def main(argv=None) -> int:
             lambda: ctl._cycle.prepare(state, qpos, qvel, goal, key),
         "finish (Python: unpack)": lambda: finish(result),
     }
-    if compiled.output_shardings[0].memory_kind == "pinned_host":
-        same = np.array_equal(buffer_copy(fn(u)[0]), np.asarray(fn(u)[0]))
-        print(f"pinned result read from its buffer equals np.asarray: {same}")
-        rows["compiled, host vector in, pinned result read from its buffer"] = \
-            lambda: read(fn(u), copy=buffer_copy)
+
+    def step_with(wait, reader):           # the closed loop's call under other read settings
+        saved = runtime.RESULT_WAIT, runtime.PINNED_READ
+        runtime.RESULT_WAIT, runtime.PINNED_READ = wait, reader
+        try:
+            return jax.block_until_ready(ctl.step(state, qpos, qvel, goal, key))
+        finally:
+            runtime.RESULT_WAIT, runtime.PINNED_READ = saved
+
+    for wait, reader in itertools.product(runtime.RESULT_WAITS, runtime.PINNED_READS):
+        if (wait, reader) != (runtime.RESULT_WAIT, runtime.PINNED_READ) and (
+                reader == "asarray" or compiled.output_shardings[0].memory_kind == "pinned_host"):
+            ctrl = step_with(wait, reader)[0]
+            print(f"step with RESULT_WAIT {wait}, PINNED_READ {reader} gives the same command: "
+                  f"{np.array_equal(ctrl, ctl.step(state, qpos, qvel, goal, key)[0])}")
+            rows[f"step, RESULT_WAIT {wait}, PINNED_READ {reader}"] = \
+                functools.partial(step_with, wait, reader)
+
     tails = {"finish, right after a call": after_a_call(lambda: finish(result)),
              "eigenvalue solve alone, right after a call":
                  after_a_call(lambda: weakest_singular(gram, k))}

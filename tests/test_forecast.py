@@ -333,8 +333,9 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
         return real_jit(fn, **kwargs)
     monkeypatch.setattr(C, "jit", recording_jit)
     runs = {}
-    for kind in ("pageable", "pinned"):
-        monkeypatch.setattr(runtime, "HOST_TRANSFERS", kind)
+    for kind in ("pageable", "pinned", "pinned, read from its buffer"):
+        monkeypatch.setattr(runtime, "HOST_TRANSFERS", kind.split(",")[0])
+        monkeypatch.setattr(runtime, "PINNED_READ", "buffer" if "buffer" in kind else "asarray")
         ctl = C.EMPC(vehicle, spec, params)
         out[kind] = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(3), 2)
         # Later cycles with other inputs: the pinned input array, rewritten in place each call
@@ -358,9 +359,13 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
     assert i1.forecast_pos.sharding.memory_kind == i0.forecast_pos.sharding.memory_kind == "device"
     np.testing.assert_array_equal(np.asarray(i1.forecast_pos), np.asarray(i0.forecast_pos))
     np.testing.assert_array_equal(s1.center, s0.center)
-    for got, want in zip(runs["pinned"], runs["pageable"]):
-        for g, w in zip(got, want):
-            np.testing.assert_array_equal(g, w)
+    for kind in ("pinned", "pinned, read from its buffer"):
+        (c, s, i) = out[kind]
+        np.testing.assert_array_equal(c, c0)
+        np.testing.assert_array_equal(i.spread_gram, i0.spread_gram)
+        for got, want in zip(runs[kind], runs["pageable"]):
+            for g, w in zip(got, want):
+                np.testing.assert_array_equal(g, w)
     np.testing.assert_array_equal(*runs["pinned"][-1])
     assert not np.array_equal(runs["pinned"][0][0], runs["pinned"][2][0])
     monkeypatch.setattr(runtime, "HOST_TRANSFERS", "auto")
@@ -368,6 +373,9 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
     monkeypatch.setattr(runtime, "HOST_TRANSFERS", "zero-copy")
     with pytest.raises(ValueError, match="HOST_TRANSFERS"):
         runtime.pinned_host()
+    monkeypatch.setattr(runtime, "RESULT_WAIT", "spin")
+    with pytest.raises(ValueError, match="RESULT_WAIT"):
+        runtime.read_host(i1.forecast_pos)
 
 
 def test_pinned_slot_carries_each_write_to_the_program(monkeypatch):
