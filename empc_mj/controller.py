@@ -151,7 +151,7 @@ class _Packing:
         self.leaves = [f[a:a + n].reshape(sh) for a, n, sh in zip(at, sizes, shapes)]
         self.key, self.key_words = self.u[n_float * words:], None
         self.parts: list = []                      # the result's part sizes, known once traced
-        self.slices = None
+        self.slices = self.gram_shape = None       # from ``parts``, at the first ``finish``
 
         def packed(u):                                       # (n_float * words + n_key,)
             f = u[:n_float * words]
@@ -270,4 +270,3 @@ class EMPC:
         """One control cycle from the plant's qpos/qvel with ``fold_in(key, index)``; returns
         (ctrl (nu,) NumPy, state, info) (``jit_cycle``)."""
         return self._cycle(state, qpos, qvel, goal, key, index)
-
