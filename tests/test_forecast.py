@@ -254,8 +254,8 @@ def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
     goal[:3] = X0[:3] + 1.0
     st, key = ctl.init(), jax.random.key(11)
     ctrl, new, info = ctl.step(st, qpos, qvel, goal, key, 7)
-    ref_ctrl, ref_new, ref = jax.jit(ctl._build_cycle())(st, qpos, qvel, goal,
-                                                         jax.random.fold_in(key, 7))
+    pure = jax.jit(ctl._build_cycle())                      # compiled once for the three below
+    ref_ctrl, ref_new, ref = pure(st, qpos, qvel, goal, jax.random.fold_in(key, 7))
     np.testing.assert_allclose(ctrl, ref_ctrl, atol=1e-6)
     assert isinstance(info.posterior_std, np.ndarray) and info.posterior_std.shape == (4,)
     # A spread of ~1e-3 N among ~5 N commands: float32 resolves it to ~5e-7 N.
@@ -275,13 +275,12 @@ def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
     np.testing.assert_array_equal(ctl.step(st, qpos, qvel, goal, jax.random.PRNGKey(11), 7)[0],
                                   ctrl)
     other = ctl.step(st, qpos, qvel, goal, jax.random.key(12), 7)[0]
-    ref_other = jax.jit(ctl._build_cycle())(st, qpos, qvel, goal,
-                                            jax.random.fold_in(jax.random.key(12), 7))[0]
+    ref_other = pure(st, qpos, qvel, goal, jax.random.fold_in(jax.random.key(12), 7))[0]
     np.testing.assert_allclose(other, ref_other, atol=1e-6)
     assert not np.allclose(other, ctrl, atol=1e-9)
     # The returned state feeds the next cycle as it is.
     again = ctl.step(new, qpos, qvel, goal, key, 8)
-    ref_again = jax.jit(ctl._build_cycle())(new, qpos, qvel, goal, jax.random.fold_in(key, 8))
+    ref_again = pure(new, qpos, qvel, goal, jax.random.fold_in(key, 8))
     np.testing.assert_allclose(again[0], ref_again[0], atol=1e-6)
     assert not np.allclose(ctl.step(st, qpos, qvel, goal, key, 8)[0], ctrl, atol=1e-9)
     with pytest.raises(ValueError, match="cycle index"):
@@ -453,18 +452,18 @@ def test_gram_update_path_gives_the_same_command(vehicle):
     np.testing.assert_allclose(out["gram"], out["svd"], atol=1e-4)
 
 
-def test_cpu_stage_loop_forecast_equals_unrolled(vehicle, case, monkeypatch):
+def test_cpu_stage_loop_forecast_equals_unrolled(vehicle, case, rk4_forecast, monkeypatch):
     """For ``STAGE_LOOP_MIN_E`` to ``STAGE_LOOP_MAX_E`` members the CPU forecast loops over the
-    RK4 stages; forced on for E = 8, it equals the unrolled stages to float32 round-off over
-    the 1 s horizon."""
+    RK4 stages; forced on for E = 8 (below the range: the shared forecast unrolls them), it
+    equals the unrolled stages to float32 round-off over the 1 s horizon."""
     import empc_mj.forecast as F
+    from empc_mj.runtime import jit
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
-    monkeypatch.setattr(F, "STAGE_LOOP_MIN_E", 10 ** 9)
-    unrolled = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"],
-                                                                case["U"]))
+    assert E < F.STAGE_LOOP_MIN_E
+    args = (case["qpos"], case["qvel"], case["U"])
+    unrolled = np.asarray(rk4_forecast[0.125](*args))
     monkeypatch.setattr(F, "STAGE_LOOP_MIN_E", 1)
-    looped = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"],
-                                                              case["U"]))
+    looped = np.asarray(jit(make_forecast(vehicle, spec))(*args))
     np.testing.assert_allclose(looped, unrolled, rtol=1e-5, atol=1e-5)
 
 
@@ -488,15 +487,18 @@ def test_cpu_stage_loop_is_chosen_by_ensemble_size(vehicle, monkeypatch):
         assert seen and set(seen) == {lo <= members <= hi}, members
 
 
-def test_cpu_batched_forecast_equals_vmap(vehicle, case, monkeypatch):
+def test_cpu_batched_forecast_equals_vmap(vehicle, case, rk4_forecast, monkeypatch):
     """Above ``CPU_BATCH`` members the CPU forecast runs in batches (lax.map); with a batch of 3
-    for E = 8 (a remainder included) it equals the single vmapped batch to float32 round-off."""
+    for E = 8 (a remainder included) it equals the single vmapped batch (the shared forecast)
+    to float32 round-off."""
     import empc_mj.forecast as F
+    from empc_mj.runtime import jit
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
-    whole = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"], case["U"]))
+    assert E <= F.CPU_BATCH
+    args = (case["qpos"], case["qvel"], case["U"])
+    whole = np.asarray(rk4_forecast[0.125](*args))
     monkeypatch.setattr(F, "CPU_BATCH", 3)
-    batched = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"],
-                                                               case["U"]))
+    batched = np.asarray(jit(make_forecast(vehicle, spec))(*args))
     np.testing.assert_allclose(batched, whole, rtol=1e-6, atol=1e-6)
 
 
