@@ -2,7 +2,11 @@
 ``mujoco.rollout`` on the same rollouts, written as JSON rows and a plot.
 
     python scripts/scaling.py --out docs/bench/scaling-cpu [--ensembles 16 64 ...]
-        [--horizons 0.5 1 2 4] [--update-method svd|gram] [--forecast-dt 0.125]
+        [--horizons 0.5 1 2 4] [--update-method svd|gram] [--integrator rk4|rk6|mjx]
+        [--forecast-dt 0.125]
+
+(``--integrator rk6 --forecast-dt 1.0``: one sixth-order step per second of horizon, the
+fastest setting at the accuracy BENCHMARKS.md states for it.)
 
 Each point is ``empc_mj.bench.bench_forecast`` (median over repeats after warm-up).
 """
@@ -28,13 +32,17 @@ def main(argv=None) -> int:
     p.add_argument("--horizon-ensemble", type=int, default=1024)
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--update-method", default="svd", choices=["svd", "gram"])
-    p.add_argument("--forecast-dt", type=float, default=0.125, help="forecast RK4 step, s")
+    p.add_argument("--integrator", default="rk4", choices=["rk4", "rk6", "mjx"])
+    p.add_argument("--forecast-dt", type=float, default=0.125,
+                   help="the forecast's longest step, s (steps span whole control periods)")
     p.add_argument("--replot", action="store_true", help="plot PREFIX.jsonl without measuring")
     a = p.parse_args(argv)
     runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if a.replot:
+        if not out.with_suffix(".jsonl").is_file():
+            p.error(f"--replot: no rows at {out.with_suffix('.jsonl')}")
         rows = [json.loads(line) for line in out.with_suffix(".jsonl").read_text().splitlines()]
     else:
         rows = measure(a, out.with_suffix(".jsonl"))
@@ -45,7 +53,8 @@ def main(argv=None) -> int:
 
 def measure(a, path: Path) -> list[dict]:
     """Each point as it is measured, appended to ``path`` (a cut-short run keeps its rows)."""
-    kw = dict(repeats=a.repeats, update_method=a.update_method, forecast_dt=a.forecast_dt)
+    kw = dict(repeats=a.repeats, update_method=a.update_method, forecast_dt=a.forecast_dt,
+              integrator=a.integrator)
     rows = []
     with path.open("w") as f:
         def add(row):
@@ -72,8 +81,9 @@ def plot(rows: list[dict], path: Path, a) -> None:
         x = [r[key] for r in pts]
         ax.loglog(x, [1e3 * r["project_s"] for r in pts], "o-", label="EMPC cycle (MJX)")
         ax.loglog(x, [1e3 * r["forecast_s"] for r in pts], "^:", label="MJX forecast alone")
+        same_grid = "" if pts[0]["integrator"] == "rk4" else ", its RK4 on the same grid"
         ax.loglog(x, [1e3 * r["native_s"] for r in pts], "s--",
-                  label=f"native mujoco.rollout ({pts[0]['native_threads']} threads)")
+                  label=f"native mujoco.rollout ({pts[0]['native_threads']} threads{same_grid})")
         ax.set_xticks(x)                                  # ticks at the measured points
         ax.yaxis.set_major_locator(LogLocator(subs=(1, 2, 5)))
         for axis in (ax.xaxis, ax.yaxis):                 # 0.5, 2, 1000 rather than 5x10^-1
@@ -87,7 +97,8 @@ def plot(rows: list[dict], path: Path, a) -> None:
         ax.legend(fontsize=8)
     r0 = rows[0]
     fig.suptitle(f"EMPC cycle scaling — {r0['machine']}; update {r0['update_method']}, "
-                 f"RK4 step {r0['forecast_dt_s']} s", fontsize=9)
+                 f"{r0['integrator'].upper()} step {r0['forecast_dt_s']:g} s at the 1 s horizon",
+                 fontsize=9)
     fig.savefig(path)
 
 
