@@ -158,6 +158,7 @@ def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, mo
                      "impl": impl,
                      "dynamics": dynamics_kind, "unroll": unroll, "xla_defaults": xla_defaults,
                      "update_method": update_method, "transfers": runtime.host_transfers(),
+                     "result_wait": runtime.RESULT_WAIT, "pinned_read": runtime.PINNED_READ,
                      "project_s": t["cycle"],
                      "forecast_s": t["forecast"], "forecast_ratio": t["forecast"] / t["native"],
                      "native_s": t["native"], "ratio": t["cycle"] / t["native"],

@@ -21,9 +21,9 @@ XLA_CPU_TUNING = True   # False: XLA's default CPU options (``empc-mj bench --xl
 TRANSFER_KINDS = ("auto", "pageable", "pinned")
 HOST_TRANSFERS = "auto"   # the cycle's input and result: one of TRANSFER_KINDS (``pinned_host``)
 PINNED_READS = ("asarray", "buffer")
-PINNED_READ = "asarray"   # how a result in pinned host memory comes to NumPy (``read_host``)
+PINNED_READ = "buffer"    # how a result in pinned host memory comes to NumPy (``read_host``)
 RESULT_WAITS = ("block", "poll")
-RESULT_WAIT = "block"     # how the host waits for a result off the CPU backend (``read_host``)
+RESULT_WAIT = "poll"      # how the host waits for a result off the CPU backend (``read_host``)
 
 
 # Fewer members a device and the split costs more than it saves: on 2 cores the forecast took
@@ -180,11 +180,17 @@ class PinnedSlot:
 def read_host(array) -> np.ndarray:
     """A compiled call's result as NumPy.
 
-    ``RESULT_WAIT = "poll"``: off the CPU backend the host polls until the result is ready
-    rather than sleeping in the runtime's wait (a woken thread on a virtual machine may take
-    long to run again, and runs on cold caches). ``PINNED_READ = "buffer"``: a result in pinned
-    host memory is copied straight from its buffer once ready, where ``np.asarray`` may take the
-    runtime's device-to-host path although the bytes are in host memory already."""
+    ``RESULT_WAIT = "poll"`` (default): off the CPU backend the host polls until the result is
+    ready rather than sleeping in the runtime's wait (a woken thread on a virtual machine may
+    take long to run again, and runs on cold caches); on the CPU backend, which computes in the
+    caller's threads, it waits as "block". ``PINNED_READ = "buffer"`` (default): a result in
+    pinned host memory is copied straight from its buffer once ready, where ``np.asarray``
+    takes the runtime's device-to-host path although the bytes are in host memory already.
+
+    H100, E = 1024 (16384), the closed loop's call, interleaved in one process: 790 (1644) us
+    with "block" and "asarray", 820 (1396) with "poll" and "asarray", **700 (1329)** with both
+    defaults; "block" with "buffer" took 1501 (2846) us, ``block_until_ready`` on a pinned
+    result being far slower than the wait inside ``np.asarray`` (BENCHMARKS.md)."""
     if PINNED_READ not in PINNED_READS or RESULT_WAIT not in RESULT_WAITS:
         raise ValueError(f"PINNED_READ must be one of {PINNED_READS} and RESULT_WAIT one of "
                          f"{RESULT_WAITS}, got {PINNED_READ!r} and {RESULT_WAIT!r}")

@@ -381,18 +381,19 @@ def test_read_host_copies_pinned_results_from_their_buffer_and_polls_off_the_cpu
     """``runtime.read_host``: with ``PINNED_READ = "buffer"`` a pinned result is copied from its
     buffer (a writeable copy; ``np.asarray`` gives a read-only view), a device result still
     goes through ``np.asarray``; ``RESULT_WAIT = "poll"`` waits off the CPU backend (faked
-    here) and gives the same values."""
+    here) and gives the same values. Both are the defaults (measured faster on a GPU)."""
     from empc_mj import runtime
+    assert (runtime.PINNED_READ, runtime.RESULT_WAIT) == ("buffer", "poll")
     monkeypatch.setattr(runtime, "HOST_TRANSFERS", "pinned")
     values = np.arange(6, dtype=np.float32)
     pinned = jax.device_put(values, runtime.pinned_host())
     on_device = jax.device_put(values, runtime.pinned_host().with_memory_kind("device"))
-    assert not runtime.read_host(pinned).flags.writeable             # asarray, the default
+    monkeypatch.setattr(runtime, "PINNED_READ", "asarray")
+    assert not runtime.read_host(pinned).flags.writeable
     monkeypatch.setattr(runtime, "PINNED_READ", "buffer")
     copied = runtime.read_host(pinned)
     np.testing.assert_array_equal(copied, values)
     assert copied.flags.writeable and not runtime.read_host(on_device).flags.writeable
-    monkeypatch.setattr(runtime, "RESULT_WAIT", "poll")
     monkeypatch.setattr(runtime.jax, "default_backend", lambda: "gpu")
     np.testing.assert_array_equal(runtime.read_host(jax.jit(lambda v: 2 * v)(pinned)),
                                   2 * values)
