@@ -153,12 +153,13 @@ def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, mo
             "forecast": lambda: fc(qpos, qvel, U_dev).block_until_ready(),
             "native": lambda: rollout.rollout(mj_model, datas, init, control, state=out),
         }, repeats)
+        wait, read = runtime.result_reading()
         rows.append({"ensemble": E, "horizon_s": periods * control_period,
                      "forecast_dt_s": spec.dt, "steps": nstep, "integrator": integrator,
                      "impl": impl,
                      "dynamics": dynamics_kind, "unroll": unroll, "xla_defaults": xla_defaults,
                      "update_method": update_method, "transfers": runtime.host_transfers(),
-                     "result_wait": runtime.RESULT_WAIT, "pinned_read": runtime.PINNED_READ,
+                     "result_wait": wait, "result_read": read,
                      "project_s": t["cycle"],
                      "forecast_s": t["forecast"], "forecast_ratio": t["forecast"] / t["native"],
                      "native_s": t["native"], "ratio": t["cycle"] / t["native"],

@@ -177,6 +177,14 @@ class PinnedSlot:
         return self.array
 
 
+def result_reading() -> tuple[str, str]:
+    """(how the host waits, how it reads) for the cycle's result as ``read_host`` applies them
+    here: the CPU backend always "block"s, and only a pinned result is read from its buffer
+    (for benchmark rows: the settings alone would claim a poll the CPU never runs)."""
+    wait = "block" if jax.default_backend() == "cpu" else RESULT_WAIT
+    return wait, PINNED_READ if host_transfers() == "pinned" else "asarray"
+
+
 def read_host(array) -> np.ndarray:
     """A compiled call's result as NumPy.
 

@@ -88,7 +88,7 @@ def test_bench_prints_rows_beside_native_mujoco(capsys):
     times, ratios taken against native MuJoCo in the same run, and the forecast's horizon error
     against the plant (a 0.25 s RK4 step: well below 1e-4). ``--xla-defaults`` applies to the
     run only; the result transfer ("auto") is the plain one on the CPU; each row names how the
-    result was waited for and read."""
+    result was waited for and read there (the CPU blocks; a pageable result is not pinned)."""
     from empc_mj import runtime
     assert main(["bench", "forecast", "-E", "4", "8", "--horizon", "0.25", "--forecast-dt", "0.25",
                  "--repeats", "1", "--xla-defaults", "--json"]) == 0
@@ -97,7 +97,7 @@ def test_bench_prints_rows_beside_native_mujoco(capsys):
     for r in rows:
         assert r["steps"] == 1 and r["xla_defaults"] and r["dynamics"] == "lean"
         assert r["transfers"] == "pageable"
-        assert (r["result_wait"], r["pinned_read"]) == (runtime.RESULT_WAIT, runtime.PINNED_READ)
+        assert (r["result_wait"], r["result_read"]) == ("block", "asarray")   # as on the CPU
         assert min(r["project_s"], r["forecast_s"], r["native_s"]) > 0
         assert r["ratio"] == pytest.approx(r["project_s"] / r["native_s"])
         assert r["forecast_ratio"] == pytest.approx(r["forecast_s"] / r["native_s"])

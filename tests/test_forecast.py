@@ -394,9 +394,13 @@ def test_read_host_copies_pinned_results_from_their_buffer_and_polls_off_the_cpu
     copied = runtime.read_host(pinned)
     np.testing.assert_array_equal(copied, values)
     assert copied.flags.writeable and not runtime.read_host(on_device).flags.writeable
+    assert runtime.result_reading() == ("block", "buffer")    # the CPU backend does not poll
     monkeypatch.setattr(runtime.jax, "default_backend", lambda: "gpu")
+    assert runtime.result_reading() == ("poll", "buffer")
     np.testing.assert_array_equal(runtime.read_host(jax.jit(lambda v: 2 * v)(pinned)),
                                   2 * values)
+    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "pageable")
+    assert runtime.result_reading() == ("poll", "asarray")     # nothing pinned to read from
 
 
 def test_pinned_slot_carries_each_write_to_the_program(monkeypatch):
