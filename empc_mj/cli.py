@@ -127,6 +127,8 @@ def _resolve_config(args):
         if not sep:
             raise UserError(f"--set expects KEY=VALUE, got {item!r}")
         merged[key] = _json_value(value)
+    if isinstance(merged.get("plant_model"), str) and merged["plant_model"] != cfg.plant_model:
+        merged["plant_model"] = str(Path(merged["plant_model"]).resolve())
     return RunConfig.from_dict(merged)
 
 

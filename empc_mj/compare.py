@@ -42,6 +42,7 @@ QUANTITIES = (
     ("cross_track_rms_m", "cross-track RMS [m]", "{:.3g}", "multi"),
     ("max_overshoot_m", "max overshoot [m]", "{:.3g}", "all"),
     ("final_pos_err_m", "final error [m]", "{:.3g}", "all"),
+    ("rms_pos_err_m", "RMS error, last 20 s [m]", "{:.3g}", "single"),
     ("control_effort", "effort Σ‖u−trim‖²δT [N²s]", "{:.3g}", "all"),
     ("cycle_time_ms", "cycle time [ms]", "{:.3g}", "all"),
 )
@@ -226,7 +227,7 @@ def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True
             bar.set_description(name)
             stamps = []
 
-            def on_cycle(k, t, state, ctrl, goal, info, schedule, stamps=stamps):
+            def on_cycle(k, t, state, ctrl, goal, info, schedule, sensed, stamps=stamps):
                 stamps.append(time.perf_counter())
                 if k % 16 == 0:
                     bar.set_postfix(t=f"{t:.1f}s",

@@ -46,6 +46,15 @@ class RunConfig:
     initial_state: tuple[float, ...] = ZERO_STATE
     waypoints: tuple[tuple[float, ...], ...] = ()   # goals in the paper's 12 variables
     switch_mae: float | None = None       # next waypoint when the 12-variable MAE drops below
+    # The world (world.py, world_settings.py): how the flown vehicle and what the controller
+    # receives differ from the controller's model. The defaults are the identical twin.
+    plant_model: str | None = None        # MJCF of the plant (None: ``model``), same actuators
+    plant_scale: dict = field(default_factory=dict)   # {"mass", "inertia", "thrust", ...}
+    actuator_tau: float = 0.0             # s, first-order motor lag on the plant (0: none)
+    wind: dict | None = None              # {"mean": [m/s]*3, "turbulence": m/s, "length_scale": m}
+    sensor_noise: dict | str | None = None   # sigma per group {"position", ...} or "px4"
+    latency: float = 0.0                  # s, the age of the measurement the controller sees
+    rotor_failure: dict | None = None     # {"rotor": i, "time": s, "efficiency": 0..1}
     record: bool = True                   # write recording.rrd
     record_every: int = 1                 # log the ensemble forecast every k-th cycle
     figures: bool = True                  # write figures/ (matplotlib, headless)
@@ -118,6 +127,8 @@ class RunConfig:
             bad(f"svd_rtol must be in [0, 1), got {self.svd_rtol!r}")
         if not isinstance(self.record_every, int) or self.record_every < 1:
             bad(f"record_every must be an integer >= 1, got {self.record_every!r}")
+        from .world_settings import WorldSettings
+        WorldSettings.from_config(self)            # one line on a bad world setting
         return self
 
     # --- JSON ----------------------------------------------------------------------------------
@@ -154,6 +165,10 @@ class RunConfig:
 
 
 
+_OPTIONAL_OBJECTS = {"plant_model": str, "plant_scale": dict, "wind": dict,
+                     "sensor_noise": (dict, str), "rotor_failure": dict}
+
+
 def _coerce(key: str, value):
     """JSON value -> the field's Python type (lists become tuples, ints stay ints)."""
     if key in ("rho", "initial_state"):
@@ -166,6 +181,10 @@ def _coerce(key: str, value):
         return dict(value)
     if key == "switch_mae":
         return None if value is None else float(value)
+    if key in _OPTIONAL_OBJECTS:        # the world's JSON objects, checked in validated()
+        if value is None or isinstance(value, _OPTIONAL_OBJECTS[key]):
+            return value
+        raise TypeError(key)
     default = getattr(RunConfig, key, None)
     if isinstance(default, bool):
         if not isinstance(value, bool):

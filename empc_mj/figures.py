@@ -97,13 +97,26 @@ def _log_grid(ax):
     ax.grid(which="minor", axis="y", alpha=0.08)
 
 
-def _states(fig, t, x, g, title):
+def measured_rows(traj, state) -> np.ndarray | None:
+    """The trajectory's ``measured`` (K, 12) where it differs from the true state, else None
+    (the identical twin, or a file written before the world existed)."""
+    y = getattr(traj, "measured", None)
+    if y is None:
+        return None
+    y = np.asarray(y, float).reshape(state.shape)
+    return None if np.array_equal(y, state) else y
+
+
+def _states(fig, t, x, g, title, y=None):
     axes = fig.subplots(4, 3, sharex=True, squeeze=False)
     mk = _style(t.size)
     edges = _edges(t)
     for r, (group, idx) in enumerate(GROUPS):
         for c, i in enumerate(idx):
             ax = axes[r, c]
+            if y is not None:
+                ax.plot(t, y[:, i], ls="none", marker=".", markersize=2, color="tab:purple",
+                        alpha=0.6, label="measured")
             ax.plot(t, x[:, i], color="tab:blue", lw=1.4, label="state", **mk)
             if t.size:
                 ax.stairs(g[:, i], edges, color="red", ls="--", lw=1.2, baseline=None,
@@ -115,7 +128,8 @@ def _states(fig, t, x, g, title):
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
     axes[0, 0].legend(fontsize=8, loc="best")
-    fig.suptitle(f"{title}: state (blue) and goal (red dashed)")
+    seen = "; measured (purple dots)" if y is not None else ""
+    fig.suptitle(f"{title}: true state (blue) and goal (red dashed){seen}")
 
 
 def _controls(fig, t, u, trim, names, title):
@@ -231,7 +245,8 @@ def make_figures(traj, out_dir, *, title: str, trim, actuator_names,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows = -(-nu // (1 if nu == 1 else 2 if nu <= 4 else 3))
-    jobs = [(FIGURE_FILES[0], (11, 10), lambda f: _states(f, t, x, g, title)),
+    y = measured_rows(traj, x)
+    jobs = [(FIGURE_FILES[0], (11, 10), lambda f: _states(f, t, x, g, title, y)),
             (FIGURE_FILES[1], (10, 1.0 + 2.6 * rows),
              lambda f: _controls(f, t, u, trim, names, title)),
             (FIGURE_FILES[2], (8, 4.5), lambda f: _spread(f, t, std, prior, names, title)),

@@ -9,6 +9,7 @@ import numpy as np
 from .state import POS, wrap_error
 
 SETTLE_RADIUS_M = 0.05
+RMS_WINDOW_S = 20.0     # rms_pos_err_m: the run's last 20 s, where a hold is judged
 
 
 def settle_time(t, pos_err, radius=SETTLE_RADIUS_M):
@@ -43,6 +44,12 @@ def cross_track(pos, a, b):
     L2 = np.sum(ab * ab, axis=-1, keepdims=True)
     s = np.clip(np.sum((pos - a) * ab, axis=-1, keepdims=True) / np.where(L2 > 0, L2, 1), 0, 1)
     return np.linalg.norm(pos - (a + s * ab), axis=-1)
+
+
+def last_window(t, control_period: float, window: float = RMS_WINDOW_S) -> np.ndarray:
+    """Mask of the rows in the last ``window`` seconds of flight (all rows if it is shorter)."""
+    end = t[-1] + control_period
+    return t >= end - window - 1e-9 * max(1.0, end)
 
 
 def _f(x):
@@ -81,6 +88,8 @@ def compute_metrics(traj, config, *, wall_time_s: float, waypoints_reached: int,
         "final_pos_err_m": float(pos_err[-1]),
         "final_yaw_err_rad": float(abs(err[-1, 5])),
         "final_mae": float(np.mean(np.abs(err[-1]))),
+        "rms_pos_err_m": float(np.sqrt(np.mean(pos_err[last_window(t, config.control_period)]
+                                               ** 2))),
         "max_overshoot_m": float(over.max()),
         "overshoot_m_per_axis": over.tolist(),
         "max_tilt_rad": float(tilt(x).max()),

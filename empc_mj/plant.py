@@ -25,9 +25,11 @@ def steps_per_period(timestep: float, period: float) -> tuple[int, float]:
 class Plant:
     """The "true" vehicle, stepped by C MuJoCo in float64."""
 
-    def __init__(self, vehicle: Vehicle, control_period: float):
+    def __init__(self, vehicle: Vehicle, control_period: float,
+                 model: mujoco.MjModel | None = None):
         self.vehicle = vehicle
-        self.model = mujoco.MjModel.from_xml_path(vehicle.path)  # own copy: we may set timestep
+        # Its own copy: the timestep is set here, and the world may edit masses and gains.
+        self.model = model if model is not None else mujoco.MjModel.from_xml_path(vehicle.path)
         self.substeps, dt = steps_per_period(self.model.opt.timestep, control_period)
         self.model.opt.timestep = dt
         self.data = mujoco.MjData(self.model)
@@ -63,10 +65,14 @@ class Plant:
         return free_joint_to_state(self.data.qpos[v.qpos_adr:v.qpos_adr + 7],
                                    self.data.qvel[v.qvel_adr:v.qvel_adr + 6])
 
-    def step(self, ctrl: np.ndarray) -> None:
-        """Hold ``ctrl`` for one control period."""
+    def check(self, ctrl: np.ndarray) -> np.ndarray:
+        """``ctrl`` as a float array, or ``RunDiverged`` if it is no command for this plant."""
         ctrl = np.asarray(ctrl, dtype=float)
         if ctrl.shape != (self.model.nu,) or not np.all(np.isfinite(ctrl)):
             raise RunDiverged(f"plant got an invalid command {ctrl.tolist()}")
-        self.data.ctrl[:] = ctrl
+        return ctrl
+
+    def step(self, ctrl: np.ndarray) -> None:
+        """Hold ``ctrl`` for one control period."""
+        self.data.ctrl[:] = self.check(ctrl)
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)

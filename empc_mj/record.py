@@ -18,6 +18,14 @@ All temporal data sits on the single timeline ``sim_time`` (a duration, s). Enti
     /plots/state/<variable>/goal     that variable's goal
     /plots/error                     position error norm ||p - p_goal||, m
 
+When the world differs from the model (``world.py``), also:
+
+    /world/measured                  the position the controller received (Points3D)
+    /world/wind                      the air velocity at the vehicle (Arrows3D, 0.2 m per m/s)
+    /plots/state/<variable>/measured that variable as the controller received it
+    /plots/wind/<axis>               air velocity along x, y, z, m/s
+    /events                          what happened to the world (TextLog), e.g. a rotor failure
+
 A default blueprint (3D world beside the time series) is written into the same file.
 """
 
@@ -30,6 +38,7 @@ import rerun.blueprint as rrb
 from .config import RunConfig
 from .model import Vehicle
 from .state import EULER, POS, STATE_NAMES, STATE_UNITS, euler_to_quat
+from .world_settings import WorldSettings
 
 APPLICATION_ID = "empc-mj"
 TIMELINE = "sim_time"
@@ -39,6 +48,8 @@ BATCHING = rr.ChunkBatcherConfig(flush_tick=5.0)
 
 _GREY, _BLUE, _GREEN, _ORANGE, _RED = (150, 150, 160), (60, 120, 230), (40, 190, 90), \
     (240, 150, 40), (220, 60, 60)
+_PURPLE, _CYAN = (170, 90, 210), (60, 190, 200)
+WIND_ARROW_S = 0.2     # m of arrow per m/s of air velocity
 
 
 def attitude_xyzw(euler) -> np.ndarray:
@@ -74,6 +85,8 @@ def default_blueprint() -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="/plots/ctrl_spread", name="ensemble spread"),
         rrb.TimeSeriesView(origin="/plots/gain_health", name="weakest singular value"),
         rrb.TimeSeriesView(origin="/plots/error", name="position error [m]"),
+        rrb.TimeSeriesView(origin="/plots/wind", name="air velocity at the vehicle [m/s]"),
+        rrb.TextLogView(origin="/events", name="events"),
         name="control")
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Spatial3DView(origin="/world", name="world"),
@@ -98,6 +111,7 @@ class Recorder:
         self.skipped = 0          # values not logged because they were not finite
         self._track: list[np.ndarray] = []
         self._closed = False
+        self.world = not WorldSettings.from_config(config).is_identical_twin
         self._log_static()
 
     # --- helpers --------------------------------------------------------------------------------
@@ -143,9 +157,17 @@ class Recorder:
                       rr.SeriesLines(names=f"{name} goal", colors=_GREEN, widths=1.0),
                       static=True)
         self._log("/plots/error", rr.SeriesLines(names="|p - p_goal|", colors=_RED), static=True)
+        if self.world:
+            for name in STATE_NAMES:
+                self._log(f"/plots/state/{name}/measured",
+                          rr.SeriesPoints(names=f"{name} measured", colors=_PURPLE,
+                                          marker_sizes=1.5), static=True)
+            for axis in "xyz":
+                self._log(f"/plots/wind/{axis}", rr.SeriesLines(names=f"wind {axis}"),
+                          static=True)
 
     # --- per cycle ------------------------------------------------------------------------------
-    def on_cycle(self, k, t, state, ctrl, goal, info, schedule) -> None:
+    def on_cycle(self, k, t, state, ctrl, goal, info, schedule, sensed=None) -> None:
         """Log cycle ``k`` at time ``t`` (s); the arguments are those ``simulate()`` passes."""
         if self._closed:
             raise RuntimeError(f"{self.path}: recorder is closed")
@@ -184,6 +206,25 @@ class Recorder:
             self._scalar(f"/plots/state/{name}/value", state[i])
             self._scalar(f"/plots/state/{name}/goal", goal[i])
         self._scalar("/plots/error", np.linalg.norm(state[POS] - goal[POS]))
+        if self.world and sensed is not None:
+            self._log_world(state, sensed)
+
+    def _log_world(self, state, sensed) -> None:
+        measured = np.asarray(sensed.measured, dtype=float)
+        air = np.asarray(sensed.air_velocity, dtype=float)
+        if np.all(np.isfinite(measured[POS])):
+            self._log("/world/measured", rr.Points3D([measured[POS]], radii=0.02,
+                                                     colors=_PURPLE))
+        if np.all(np.isfinite(air)) and np.all(np.isfinite(state[POS])):
+            self._log("/world/wind", rr.Arrows3D(origins=[state[POS]],
+                                                 vectors=[WIND_ARROW_S * air], colors=_CYAN))
+        for i, name in enumerate(STATE_NAMES):
+            self._scalar(f"/plots/state/{name}/measured", measured[i])
+        for i, axis in enumerate("xyz"):
+            self._scalar(f"/plots/wind/{axis}", air[i])
+        for t_event, text in sensed.events:
+            self.stream.set_time(TIMELINE, duration=float(t_event))
+            self._log("/events", rr.TextLog(text, level=rr.TextLogLevel.WARN))
 
     # --- lifetime -------------------------------------------------------------------------------
     def close(self) -> None:

@@ -20,6 +20,7 @@ from .metrics import compute_metrics
 from .model import analyse
 from .runio import new_run_dir, write_config, write_json
 from .simulate import RunResult, simulate
+from .world import build_world
 
 
 def draw_figures(traj, config: RunConfig, vehicle, out_dir: Path) -> list[Path]:
@@ -35,6 +36,7 @@ def draw_figures(traj, config: RunConfig, vehicle, out_dir: Path) -> list[Path]:
 def execute(config: RunConfig, out: str | None = None, progress: bool = True,
             announce=print) -> tuple[RunResult, Path]:
     vehicle = analyse(config.model)
+    world = build_world(config, vehicle)            # bad world settings fail here, early
     controller = build_controller(config, vehicle)   # fails on what MJX cannot handle, early
     run_dir = new_run_dir(config, out)
     write_config(run_dir, config, vehicle)
@@ -50,16 +52,17 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
     bar = tqdm(total=config.cycles, unit="cycle", disable=not progress,
                desc=f"{config.scenario} E={config.ensemble}")
 
-    def on_cycle(k, t, state, ctrl, goal, info, schedule):
+    def on_cycle(k, t, state, ctrl, goal, info, schedule, sensed):
         if recorder is not None:
-            recorder.on_cycle(k, t, state, ctrl, goal, info, schedule)
+            recorder.on_cycle(k, t, state, ctrl, goal, info, schedule, sensed)
         if k % 8 == 0:
             bar.set_postfix(t=f"{t:.1f}s", pos_err=f"{np.linalg.norm(state[:3] - goal[:3]):.3g}m",
                             refresh=False)
         bar.update(1)
 
     try:
-        result = simulate(config, on_cycle=on_cycle, vehicle=vehicle, controller=controller)
+        result = simulate(config, on_cycle=on_cycle, vehicle=vehicle, controller=controller,
+                          world=world)
     finally:
         bar.close()
         if recorder is not None:
@@ -70,6 +73,9 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
                               waypoints_reached=result.waypoints_reached, trim=vehicle.trim)
     metrics["status"] = result.status
     metrics["compile_time_s"] = result.compile_time_s
+    metrics["events"] = [{"t": t, "text": text} for t, text in result.events]
+    for t, text in result.events:
+        announce(f"t = {t:.3f} s: {text}")
     write_json(run_dir / "metrics.json", metrics)
     if config.figures and len(result.trajectory.t):
         draw_figures(result.trajectory, config, vehicle, run_dir / "figures")

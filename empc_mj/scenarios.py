@@ -8,6 +8,7 @@ from typing import Callable
 
 from .config import RunConfig
 from .errors import UserError
+from .model import PACKAGE_MODELS
 
 
 def _goal(x=0.0, y=0.0, z=0.0, yaw=0.0):
@@ -39,10 +40,46 @@ def waypoints_relaxed() -> RunConfig:
     return dataclasses.replace(waypoints(), scenario="waypoints-relaxed", rho=rho)
 
 
+# --- the world is not the model (world.py): the controller's model stays the shipped one ------
+
+def climb_payload() -> RunConfig:
+    """Experiment 1 flown by a plant 20 % heavier than the controller's model (a payload)."""
+    return dataclasses.replace(climb(), scenario="climb-payload", plant_scale={"mass": 1.2})
+
+
+def hover_wind() -> RunConfig:
+    """Hold (0, 0, 1) for 60 s in 3 m/s of mean wind along x with 0.5 m/s of turbulence
+    (correlation length 10 m); the plant feels the model's drag, the controller does not."""
+    hold = _goal(0.0, 0.0, 1.0)
+    return RunConfig(scenario="hover-wind", duration=60.0, control_period=0.25,
+                     horizon_steps=4, ensemble=100, initial_state=hold, waypoints=(hold,),
+                     wind={"mean": [3.0, 0.0, 0.0], "turbulence": 0.5, "length_scale": 10.0})
+
+
+def waypoints_noisy() -> RunConfig:
+    """Experiment 2 on the ``px4`` sensor preset. The flight plan switches on what the vehicle
+    measures, so the switching MAE is 0.03, above the preset's noise floor (MAE ~0.02)."""
+    return dataclasses.replace(waypoints(), scenario="waypoints-noisy", sensor_noise="px4",
+                               switch_mae=0.03)
+
+
+def hexa_rotor_out() -> RunConfig:
+    """The hexarotor holds (0, 0, 1) for 40 s and loses rotor 0 completely at 20 s."""
+    hold = _goal(0.0, 0.0, 1.0)
+    return RunConfig(scenario="hexa-rotor-out", model=str(PACKAGE_MODELS / "hexarotor.xml"),
+                     duration=40.0, control_period=0.25, horizon_steps=4, ensemble=100,
+                     initial_state=hold, waypoints=(hold,),
+                     rotor_failure={"rotor": 0, "time": 20.0, "efficiency": 0.0})
+
+
 SCENARIOS: dict[str, Callable[[], RunConfig]] = {
     "climb": climb,
     "waypoints": waypoints,
     "waypoints-relaxed": waypoints_relaxed,
+    "climb-payload": climb_payload,
+    "hover-wind": hover_wind,
+    "waypoints-noisy": waypoints_noisy,
+    "hexa-rotor-out": hexa_rotor_out,
 }
 
 

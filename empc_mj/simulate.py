@@ -1,14 +1,17 @@
-"""The closed loop: plant state -> EMPC cycle -> command held for one period, repeated.
+"""The closed loop: world -> measurement -> controller cycle -> command held for one period.
 
-Side effects stay at the edges: ``simulate`` returns arrays; a per-cycle ``on_cycle`` callback
-(the recorder, a progress bar) sees each cycle's results after they leave jit.
+    true state --(sensor: noise, bias, latency)--> measured --> controller --> command --> world
+
+The controller and the flight plan see only the measurement; the metrics are computed on the true
+state. Side effects stay at the edges: ``simulate`` returns arrays; a per-cycle ``on_cycle``
+callback (the recorder, a progress bar) sees each cycle's results after they leave jit.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, field
+from typing import Callable, NamedTuple
 
 import jax
 import numpy as np
@@ -17,8 +20,9 @@ from .config import RunConfig
 from .controllers import build_controller
 from .goals import GoalSchedule
 from .model import Vehicle, analyse
-from .plant import Plant
+from .state import state_to_free_joint
 from .update import weakest_singular
+from .world import World, build_world
 
 
 @dataclass
@@ -33,6 +37,8 @@ class Trajectory:
     prior_sigma: np.ndarray        # (K,) spread the prior ensemble was drawn with
     weakest_singular: np.ndarray   # (K,) weakest whitened forecast singular value
     waypoint_index: np.ndarray     # (K,) index of the goal in force
+    measured: np.ndarray   # (K, 12) the state the controller received at t
+    wind: np.ndarray       # (K, 3) m/s, the air velocity at the vehicle at t (world frame)
 
     def save(self, path) -> None:
         np.savez(path, **self.__dict__)
@@ -48,19 +54,43 @@ class RunResult:
     status: str = "ok"                       # "ok", "diverged" or "interrupted"
     message: str = ""
     waypoints_reached: int = 0
+    events: list = field(default_factory=list)   # (t, text): what happened to the world
+
+
+class Sensed(NamedTuple):
+    """What the world adds to a cycle, for ``on_cycle``."""
+
+    measured: np.ndarray        # (12,) the state the controller received
+    air_velocity: np.ndarray    # (3,) m/s
+    events: list                # (t, text) since the last cycle
+
+
+def controller_coordinates(vehicle: Vehicle, measured: np.ndarray):
+    """(qpos, qvel) of the controller's model with its free joint at the ``measured`` state."""
+    qpos, qvel = vehicle.model.qpos0.copy(), np.zeros(vehicle.model.nv)
+    free_qpos, free_qvel = state_to_free_joint(np.asarray(measured, dtype=float))
+    qpos[vehicle.qpos_adr:vehicle.qpos_adr + 7] = free_qpos
+    qvel[vehicle.qvel_adr:vehicle.qvel_adr + 6] = free_qvel
+    return qpos, qvel
 
 
 def simulate(config: RunConfig, on_cycle: Callable | None = None,
-             vehicle: Vehicle | None = None, controller=None) -> RunResult:
+             vehicle: Vehicle | None = None, controller=None,
+             world: World | None = None) -> RunResult:
     """Fly ``config``; a run is fully determined by the config (seed included).
 
-    ``on_cycle(k, t, state, ctrl, goal, info: CycleInfo, schedule)`` is called after each cycle.
-    A non-finite state or command stops the run; the rows so far are returned with
-    status "diverged".
+    ``on_cycle(k, t, state, ctrl, goal, info: CycleInfo, schedule, sensed: Sensed)`` is called
+    after each cycle. A non-finite state or command stops the run; the rows so far are returned
+    with status "diverged".
     """
     vehicle = vehicle or analyse(config.model)
-    plant = Plant(vehicle, config.control_period)
-    plant.reset(np.asarray(config.initial_state))
+    world = world or build_world(config, vehicle)
+    world.reset(np.asarray(config.initial_state))
+    plant = world.plant
+    # The plant's own coordinates go to the controller while they are what it would be sent
+    # anyway (same model, exact measurement): the identical twin stays bit for bit.
+    exact_view = world.settings.plant_model is None and world.sensor.exact \
+        and world.delay_steps == 0
     controller = controller or build_controller(config, vehicle)
     schedule = GoalSchedule(config.waypoints, config.switch_mae)
     cstate = controller.init()
@@ -68,11 +98,13 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
     K, nu = config.cycles, vehicle.nu
     rows = {name: [] for name in Trajectory.__dataclass_fields__}
     grams = []   # each cycle's spread_gram: weakest_singular is solved from them after the loop
-    status, message, t = "ok", "", 0.0
+    status, message, t, seen = "ok", "", 0.0, 0
     # Compile (or load from the persistent cache) outside the timed loop: the cycle is pure, so
     # a call on the initial state changes nothing.
     start = time.perf_counter()
-    controller.step(cstate, plant.qpos, plant.qvel, np.asarray(config.waypoints[0]), base_key)
+    qpos0, qvel0 = ((plant.qpos, plant.qvel) if exact_view
+                    else controller_coordinates(vehicle, config.initial_state))
+    controller.step(cstate, qpos0, qvel0, np.asarray(config.waypoints[0]), base_key)
     compile_s = time.perf_counter() - start
     start = time.perf_counter()
     try:
@@ -82,9 +114,12 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
             if not np.all(np.isfinite(x)):
                 status, message = "diverged", f"plant state became non-finite at t = {t:.3f} s"
                 break
-            schedule.update(x)
+            y = x if exact_view else world.measure(k)
+            schedule.update(y)                  # the flight plan runs on what the vehicle knows
             goal = schedule.goal.copy()
-            ctrl, cstate, info = controller.step(cstate, plant.qpos, plant.qvel, goal,
+            qpos, qvel = ((plant.qpos, plant.qvel) if exact_view
+                          else controller_coordinates(vehicle, y))
+            ctrl, cstate, info = controller.step(cstate, qpos, qvel, goal,
                                                  base_key, k)     # fold_in(base_key, k) inside
             if not np.all(np.isfinite(ctrl)):
                 status, message = "diverged", f"non-finite command at t = {t:.3f} s"
@@ -92,12 +127,15 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
             for name, value in (("t", t), ("state", x), ("ctrl", ctrl),
                                 ("ctrl_std", info.posterior_std),
                                 ("goal", goal), ("prior_sigma", float(info.prior_sigma)),
-                                ("waypoint_index", schedule.index)):
+                                ("waypoint_index", schedule.index), ("measured", y),
+                                ("wind", world.air_velocity.copy())):
                 rows[name].append(value)
             grams.append(info.spread_gram)
             if on_cycle is not None:
-                on_cycle(k, t, x, ctrl, goal, info, schedule)
-            plant.step(ctrl)
+                on_cycle(k, t, x, ctrl, goal, info, schedule,
+                         Sensed(y, world.air_velocity, world.events[seen:]))
+            seen = len(world.events)
+            world.step(ctrl)
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted at t = {t:.3f} s"
     # The diagnostic off the command path: one batched solve. A controller that gives no Gram
@@ -108,10 +146,11 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
     else:
         rows["weakest_singular"] = [np.nan] * len(grams)
     wall = time.perf_counter() - start
-    empty = {"state": (0, 12), "ctrl": (0, nu), "ctrl_std": (0, nu), "goal": (0, 12)}
+    empty = {"state": (0, 12), "ctrl": (0, nu), "ctrl_std": (0, nu), "goal": (0, 12),
+             "measured": (0, 12), "wind": (0, 3)}
     traj = Trajectory(**{n: np.asarray(v, dtype=int if n == "waypoint_index" else float)
                          if v else np.zeros(empty.get(n, (0,)))
                          for n, v in rows.items()})
     return RunResult(config=config, vehicle=vehicle, trajectory=traj, wall_time_s=wall,
                      compile_time_s=compile_s, status=status, message=message,
-                     waypoints_reached=schedule.reached)
+                     waypoints_reached=schedule.reached, events=list(world.events))

@@ -74,6 +74,13 @@
     </body>
   </worldbody>
 
+  <!-- The plant's drag when a run sets `wind` (empc_mj/wind.py; models/README.md, "Drag"):
+       linear rotor drag kx ky kz (N per m/s) and quadratic body drag cx cy cz (N per (m/s)^2)
+       along the body axes. The controller's forecast does not model it. -->
+  <custom>
+    <numeric name="empc_mj_drag" data="0.007 0.007 0.01  0.0005 0.0005 0.001"/>
+  </custom>
+
   <actuator>
     <motor name="thrust" site="thrust" gear="0 0 1 0 0 0" ctrllimited="true" ctrlrange="0 0.6"/>
     <motor name="roll" site="thrust" gear="0 0 0 1 0 0" ctrllimited="true" ctrlrange="-0.01 0.01"/>

@@ -67,6 +67,13 @@
     </body>
   </worldbody>
 
+  <!-- The plant's drag when a run sets `wind` (empc_mj/wind.py; models/README.md, "Drag"):
+       linear rotor drag kx ky kz (N per m/s) and quadratic body drag cx cy cz (N per (m/s)^2)
+       along the body axes. The controller's forecast does not model it. -->
+  <custom>
+    <numeric name="empc_mj_drag" data="0.5 0.5 0.2  0.03 0.03 0.15"/>
+  </custom>
+
   <actuator>
     <!-- Thrust along the site's z axis plus the yaw reaction b per unit thrust. -->
     <motor name="rotor1" site="rotor1" gear="0 0 1 0 0 -0.2" ctrllimited="true" ctrlrange="0 12"/>

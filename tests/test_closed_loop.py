@@ -12,9 +12,11 @@ Experiment 2 ("Waypoint Following"): the authors' code reaches the waypoints at 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
+from reference_signature import machine_signature
 
 from empc_mj.cli import main
 from empc_mj.state import wrap_error
@@ -71,3 +73,30 @@ def test_waypoints_flies_the_square(waypoint_run):
     assert np.all(np.isfinite(traj["state"])) and np.all(np.isfinite(traj["ctrl"]))
     assert m["max_tilt_rad"] < 0.2
     assert m["min_prior_sigma"] > 0 and m["min_weakest_singular"] > 1.0
+
+
+# --- the identical twin stays what it was --------------------------------------------------------
+
+REFERENCE = Path(__file__).parent / "data" / "identical_twin_reference.npz"
+
+
+@pytest.mark.parametrize("name", ["climb", "waypoints"])
+def test_default_runs_unchanged_bit_for_bit(name, climb_run, waypoint_run):
+    """Both experiments' rows against those the code flew before the world existed
+    (tests/data, with the machine and versions they were flown on). Where the machine or the
+    versions differ, XLA may compile other float32 roundings: the climb, a contracting loop,
+    then stays within 1e-4 (m, rad, N; ~10x what a 6e-6 relative change in the commands
+    grows to), and the waypoint run, whose switch times may move by a cycle, is skipped."""
+    traj, _ = climb_run if name == "climb" else waypoint_run
+    with np.load(REFERENCE) as ref:
+        same_machine = str(ref["signature"]) == machine_signature()
+        if not same_machine and name == "waypoints":
+            pytest.skip(f"reference flown on {ref['signature']}, not {machine_signature()}")
+        for key in ("state", "ctrl", "ctrl_std"):
+            expected = ref[f"{name}_{key}"]
+            if same_machine:
+                np.testing.assert_array_equal(traj[key], expected, err_msg=key)
+            else:
+                np.testing.assert_allclose(traj[key], expected, rtol=0, atol=1e-4, err_msg=key)
+    np.testing.assert_array_equal(traj["measured"], traj["state"])   # read the truth
+    assert not np.any(traj["wind"])

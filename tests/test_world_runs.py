@@ -1,0 +1,128 @@
+"""The world's scenarios end to end through the CLI: what the controller saw, the air, the events,
+the metrics on the true state, the recording, and reproducibility from the seed.
+
+The runs are short and keep the scenarios' E and periods, so that they share the compiled cycles
+of the closed-loop and model tests.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_record import read_rrd
+
+from empc_mj.cli import main
+from empc_mj.scenarios import SCENARIOS, default_config
+from empc_mj.world_settings import SENSOR_PRESETS, SensorNoise
+
+WORLD_SCENARIOS = ("climb-payload", "hover-wind", "waypoints-noisy", "hexa-rotor-out")
+
+
+def fly(tmp_path, name, *extra):
+    out = tmp_path / name
+    assert main(["run", name, "--out", str(out), "-q", *extra]) == 0
+    with np.load(out / "trajectory.npz") as f:
+        traj = {k: f[k] for k in f.files}
+    return out, traj, json.loads((out / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def noisy_windy(tmp_path_factory):
+    """hover-wind on the px4 sensor with a rotor that loses half its force at 1 s, recorded."""
+    return fly(tmp_path_factory.mktemp("world"), "hover-wind", "--duration", "2",
+               "--set", 'sensor_noise="px4"',
+               "--set", 'rotor_failure={"rotor": 1, "time": 1.0, "efficiency": 0.5}')
+
+
+def test_scenarios_are_registered_and_the_old_ones_kept_their_world():
+    assert set(WORLD_SCENARIOS) <= set(SCENARIOS)
+    for name in ("climb", "waypoints", "waypoints-relaxed"):
+        cfg = default_config(name)
+        assert (cfg.plant_model, cfg.plant_scale, cfg.wind, cfg.sensor_noise, cfg.latency,
+                cfg.rotor_failure, cfg.actuator_tau) == (None, {}, None, None, 0.0, None, 0.0)
+    assert default_config("climb-payload").plant_scale == {"mass": 1.2}
+    assert default_config("hexa-rotor-out").rotor_failure["time"] == 20.0
+
+
+def test_measured_is_the_truth_plus_the_sensors_noise(noisy_windy):
+    _, traj, _ = noisy_windy
+    err = traj["measured"] - traj["state"]
+    assert traj["measured"].shape == traj["state"].shape == (8, 12)
+    sigma = np.asarray(SensorNoise.parse("px4").sigma)
+    assert np.all(np.abs(err) < 5 * sigma + 1e-3)        # white noise plus a tiny walked bias
+    assert np.all(np.abs(err[:, :9]) > 0)
+
+
+def test_wind_is_logged_and_felt(noisy_windy):
+    _, traj, _ = noisy_windy
+    wind = traj["wind"]
+    assert wind.shape == (8, 3)
+    assert np.all(np.abs(wind[:, 0] - 3.0) < 5 * 0.5)      # 3 m/s mean, 0.5 m/s turbulence
+    assert np.all(traj["state"][1:, 6] > 0)                 # pushed downwind from rest
+
+
+def test_metrics_stay_on_the_true_state_and_name_the_failure(noisy_windy):
+    _, traj, m = noisy_windy
+    true_err = np.linalg.norm(traj["state"][-1, :3] - traj["goal"][-1, :3])
+    assert m["final_pos_err_m"] == pytest.approx(true_err, rel=1e-12)
+    assert m["rms_pos_err_m"] == pytest.approx(
+        np.sqrt(np.mean(np.sum((traj["state"][:, :3] - traj["goal"][:, :3]) ** 2, axis=1))))
+    [event] = m["events"]
+    assert event["t"] == pytest.approx(1.0) and "rotor 1" in event["text"]
+
+
+def test_recording_shows_the_world(noisy_windy):
+    out, _, _ = noisy_windy
+    _, entities = read_rrd(out / "recording.rrd")
+    for path in ("/world/measured", "/world/wind", "/plots/wind/x", "/plots/state/x/measured"):
+        assert len(entities[path]["rows"]["sim_time"]) == 8, path
+    [t_event] = entities["/events"]["rows"]["sim_time"]
+    assert t_event == 1_000_000_000                          # ns on the sim_time timeline
+    assert (out / "figures" / "states.png").is_file()
+
+
+def test_world_is_reproduced_from_its_seed(noisy_windy, tmp_path):
+    out, traj, _ = noisy_windy
+    again = tmp_path / "again"
+    assert main(["run", "--config", str(out / "config.json"), "--out", str(again), "-q",
+                 "--no-record", "--no-figures"]) == 0
+    with np.load(again / "trajectory.npz") as f:
+        for key in ("state", "measured", "wind", "ctrl"):
+            np.testing.assert_array_equal(f[key], traj[key], err_msg=key)
+    _, other, _ = fly(tmp_path, "hover-wind", "--duration", "2", "--seed", "1", "--no-record",
+                      "--no-figures", "--set", 'sensor_noise="px4"')
+    assert not np.array_equal(other["wind"], traj["wind"])
+
+
+@pytest.mark.parametrize("name", WORLD_SCENARIOS)
+def test_each_world_scenario_flies(name, tmp_path):
+    extra = ["--set", 'rotor_failure={"rotor": 0, "time": 1.0}'] if name == "hexa-rotor-out" else []
+    out, traj, m = fly(tmp_path, name, "--duration", "2", "--no-record", "--no-figures", *extra)
+    assert m["status"] == "ok" and np.all(np.isfinite(traj["state"]))
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["scenario"] == name
+    if name == "climb-payload":          # 20 % heavier on the model's trim: it sinks at first
+        assert traj["state"][-1, 2] < 0
+    if name == "waypoints-noisy":
+        assert np.std(traj["measured"][:, 0] - traj["state"][:, 0]) == pytest.approx(
+            SENSOR_PRESETS["px4"]["position"], rel=0.6)
+    if name == "hexa-rotor-out":
+        assert [e["t"] for e in m["events"]] == [pytest.approx(1.0)]
+
+
+@pytest.mark.parametrize("setting, words", [
+    ('plant_scale={"mass": -1}', "plant_scale.mass must be"),
+    ('sensor_noise={"rate": -0.01}', "sensor_noise.rate must be >= 0"),
+    ('rotor_failure={"rotor": 9, "time": 1}', "out of range"),
+    ('rotor_failure={"rotor": 0, "time": 1, "efficiency": -0.5}', "efficiency must be >= 0"),
+    ('wind={"gusts": 3}', "unknown keys"),
+    ('plant_model="models/hexarotor.xml"', "same order"),
+])
+def test_bad_world_input_is_one_line_exit_2(setting, words, tmp_path, capsys):
+    code = main(["run", "climb", "--duration", "1", "-q", "--set", setting,
+                 "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and words in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()                 # refused before a folder is made
