@@ -4,8 +4,7 @@
 
 Prints one row per seed (status, waypoints reached, laps, cross-track RMS / max, max tilt,
 smallest prior spread and weakest whitened singular value) and exits 1 if any run diverged or
-tilted past 0.2 rad. Used for the robustness table in the README; `tests/test_robustness.py`
-runs a shorter version of it when slow tests are selected (pytest -m slow).
+tilted past 0.2 rad. Its results for the waypoint square are in docs/spread.md.
 """
 
 from __future__ import annotations
