@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--control-period", type=float, default=0.25)
     b.add_argument("--forecast-dt", type=float, default=0.125, help="forecast integrator step, s")
     b.add_argument("--integrator", choices=["rk4", "rk6", "mjx"], default="rk4",
-                   help="forecast integrator (see README: Accuracy of the forecast)")
+                   help="forecast integrator (see docs/forecast-accuracy.md)")
     b.add_argument("--impl", choices=["jax", "warp"], default="jax",
                    help="MJX implementation of the forecast (warp: MuJoCo Warp, integrator mjx, "
                         "needs the warp extra)")

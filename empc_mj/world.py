@@ -151,9 +151,14 @@ class World:
 
     # --- the plant's state ----------------------------------------------------------------------
     def reset(self, state12: np.ndarray) -> None:
+        """Start a flight at ``state12``: rotors intact and at hover, no past to delay."""
+        if self.failed_at is not None:
+            self.model.actuator_gainprm[self.failure.rotor, 0] = self._intact[0]
+            self.model.actuator_biasprm[self.failure.rotor, 0] = self._intact[1]
+        self.failed_at, self.events = None, []
         self.plant.reset(state12)
         self._initial = self.plant.state()
-        self.actuation = self.vehicle.trim.copy()   # the vehicle starts at rest, rotors at hover
+        self.actuation = self.vehicle.trim.copy()
         self._past.clear()
         self._steps = 0
 
@@ -205,6 +210,8 @@ class World:
         f = self.failure
         if f is None or self.failed_at is not None or self.data.time < f.time - 1e-9:
             return
+        self._intact = (self.model.actuator_gainprm[f.rotor, 0],
+                        self.model.actuator_biasprm[f.rotor, 0])
         self.model.actuator_gainprm[f.rotor, 0] *= f.efficiency
         self.model.actuator_biasprm[f.rotor, 0] *= f.efficiency
         self.failed_at = float(self.data.time)

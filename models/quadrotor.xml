@@ -14,8 +14,8 @@
   far below the controller's tolerances (rho = 1e-3) even at 10 ms; 5 ms is chosen because it
   divides both control periods of the paper (0.25 s and 0.125 s) exactly, so the plant's
   zero-order hold always covers whole steps. MJX supports RK4 too, so the forecast integrates
-  the same model with the same method (on its own, coarser grid; MJX advances the quaternion to
-  second order only, which costs ~3e-5 m at a 1 s horizon with 50 ms steps; see the README).
+  the same model with the same method, on its own coarser grid (docs/forecast-accuracy.md gives
+  its error against this plant).
 
   Contacts are off: the floor is for looks only and sits below any point the vehicle reaches
   in the shipped scenarios (which start at the origin and fly upward); it never touches the

@@ -264,3 +264,13 @@ def test_wind_needs_a_model_with_drag(tmp_path):
     with pytest.raises(UserError, match="a wind setting needs a model with drag"):
         build_world(replace(config(), model=str(bare)).replace(wind={"mean": [3, 0, 0]}),
                     vehicle)
+
+
+def test_reset_restores_a_failed_rotor(vehicle):
+    w = world_of(vehicle, rotor_failure={"rotor": 0, "time": 0.0})
+    w.step(vehicle.trim)
+    assert w.data.actuator_force[0] == 0 and w.events
+    w.reset(np.asarray(HOLD))
+    assert w.failed_at is None and not w.events
+    w.data.ctrl[:] = vehicle.trim
+    np.testing.assert_allclose(forward_qacc(w), 0.0, atol=1e-12)      # hovers on the trim again
