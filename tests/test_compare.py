@@ -57,6 +57,9 @@ def _recompute(run_dir):
     return {"settle_time_s": settle_time(tr["t"], err),
             "max_overshoot_m": m["max_overshoot_m"],
             "final_pos_err_m": float(err[-1]),
+            # RMS over the last 20 s of flight (all of a shorter run), by hand
+            "rms_pos_err_m": float(np.sqrt(np.mean(
+                err[tr["t"] >= tr["t"][-1] + cfg.control_period - 20.0 - 1e-9] ** 2))),
             "control_effort": float(np.sum(du * du) * cfg.control_period),
             "cycle_time_ms": json.loads((run_dir / "metrics.json").read_text())["cycle_time_ms"]}
 
@@ -87,7 +90,7 @@ def test_table_matches_trajectories(compare_dir):
     res = json.loads((compare_dir / "results.json").read_text())
     for r in res["runs"]:
         again = _recompute(compare_dir / r["dir"])
-        for key in ("max_overshoot_m", "final_pos_err_m", "control_effort"):
+        for key in ("max_overshoot_m", "final_pos_err_m", "rms_pos_err_m", "control_effort"):
             assert r["metrics"][key] == pytest.approx(again[key], rel=1e-12), key
         assert r["metrics"]["settle_time_s"] == again["settle_time_s"]
 

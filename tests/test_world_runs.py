@@ -8,6 +8,7 @@ of the closed-loop and model tests.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -126,3 +127,20 @@ def test_bad_world_input_is_one_line_exit_2(setting, words, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert code == 2 and words in err and len(err.splitlines()) == 1, err
     assert not (tmp_path / "out").exists()                 # refused before a folder is made
+
+
+def test_another_mjcf_as_the_plant(tmp_path):
+    """The paper's quadrotor flown as its fluid twin (air drag, implicitfast at 2.5 ms): the
+    controller keeps its drag-free model and reads the fluid plant's state."""
+    fluid = "models/quadrotor_fluid.xml"
+    out, traj, m = fly(tmp_path, "climb", "--duration", "2", "--no-record", "--no-figures",
+                       "--set", f'plant_model="{fluid}"')
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["plant_model"].endswith(fluid) and cfg["model"].endswith("quadrotor.xml")
+    np.testing.assert_array_equal(traj["measured"], traj["state"])
+    with np.load(Path(__file__).parent / "data" / "identical_twin_reference.npz") as ref:
+        twin = ref["climb_state"][:len(traj["state"])]
+    # The climb through air the twin does not have (~1 N of drag on 2 kg at 0.5 m/s up) parts
+    # the tracks by centimetres in 2 s (5 cm measured), not by the 1e-6 m of round-off.
+    assert 1e-3 < np.abs(traj["state"][:, :3] - twin[:, :3]).max() < 0.2
+    assert m["status"] == "ok"
