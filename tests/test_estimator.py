@@ -1,0 +1,370 @@
+"""The estimator (empc_mj.estimator, empc_mj.ensemble_model) against independent references.
+
+The analysis on linear-Gaussian problems against a dense Kalman filter written here in NumPy
+float64 (the ensemble built with exactly the prior mean and covariance, so that the two must
+agree to round-off); the NIS against its chi^2 law; the per-member MJX forecast against
+closed-form rigid-body physics; and a short identical-twin run against C MuJoCo with a heavier
+plant. The linear tests run under x64, the MJX ones in the forecast's float32.
+"""
+
+import jax
+import mujoco
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from empc_mj.errors import UserError
+from empc_mj.estimator import (NOMINAL, EnsembleState, EstimatorParams, analyse, ensemble_mean, forecast,
+                               init, make_member_step, mean_and_anomalies, nis_band,
+                               parameter_stats, physical, random_walk)
+from empc_mj.plant import Plant
+from empc_mj.state import free_joint_to_state, state_to_free_joint
+
+E = 32
+PERIOD = 0.25
+
+
+@pytest.fixture
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+def exact_ensemble(rng, mean, cov, E):
+    """Members whose sample mean and (ddof 1) covariance are exactly ``mean`` and ``cov``: the
+    anomalies Q cov^(1/2) / ..., Q (E, n) orthonormal columns orthogonal to the ones vector, and
+    cov^(1/2) the symmetric square root."""
+    n = mean.size
+    Q, _ = np.linalg.qr(np.column_stack([np.ones(E), rng.normal(size=(E, n))]))
+    lam, U = np.linalg.eigh(cov)
+    root = U @ np.diag(np.sqrt(lam)) @ U.T
+    return mean + np.sqrt(E - 1.0) * Q[:, 1:] @ root
+
+
+def linear_problem(rng, P=6, spread=0.05):
+    n = 12 + P
+    mean = 0.1 * rng.normal(size=n)                     # small angles: no wrapping involved
+    L = spread * (np.eye(n) + 0.3 * np.tril(rng.normal(size=(n, n)), -1))
+    return mean, L @ L.T
+
+
+def kalman(mean, cov, y, r, m):
+    """The dense Kalman filter update for y = H z + v, H the first m rows of I, R = diag r^2."""
+    H = np.eye(mean.size)[:m]
+    S = H @ cov @ H.T + np.diag(r ** 2)
+    K = cov @ H.T @ np.linalg.inv(S)
+    innov = y - H @ mean
+    return mean + K @ innov, (np.eye(mean.size) - K @ H) @ cov, innov @ np.linalg.solve(S, innov)
+
+
+def as_state(Z):
+    Z = jnp.asarray(Z)
+    return EnsembleState(Z[:, :12], Z[:, 12:])
+
+
+_analyse = jax.jit(analyse, static_argnames=("observe", "method"))
+
+
+@pytest.mark.parametrize("method", ["svd", "gram"])
+@pytest.mark.parametrize("observe, m", [("state", 12), ("pose", 6)])
+def test_analysis_equals_the_kalman_filter(x64, method, observe, m):
+    """ETKF mean, covariance and NIS == the dense Kalman filter's, and the posterior anomalies
+    have zero mean. Float64 through an SVD / eigensolve of condition <~ 1e3: round-off ~1e-13,
+    so 1e-9 relative is ample and still far below any algebraic slip (O(1))."""
+    rng = np.random.default_rng(10 + m + (method == "gram"))
+    mean, cov = linear_problem(rng)
+    r = np.geomspace(0.01, 0.1, m)[rng.permutation(m)]
+    y = mean[:m] + rng.normal(size=m) * np.sqrt(np.diag(cov)[:m] + r ** 2)
+    Z = exact_ensemble(rng, mean, cov, E)
+    prior_mean, prior_A = (np.asarray(a) for a in mean_and_anomalies(as_state(Z)))
+    np.testing.assert_allclose(prior_mean, mean, atol=1e-13)
+    np.testing.assert_allclose(prior_A.T @ prior_A, cov, atol=1e-13)
+
+    post, nis = _analyse(as_state(Z), jnp.asarray(y), jnp.asarray(r), observe=observe,
+                         method=method)
+    ref_mean, ref_cov, ref_nis = kalman(mean, cov, y, r, m)
+    z_post = np.concatenate([np.asarray(post.members), np.asarray(post.theta)], axis=1)
+    got_mean, A = (np.asarray(a) for a in mean_and_anomalies(post))
+    assert np.linalg.norm(got_mean - ref_mean) <= 1e-9 * np.linalg.norm(ref_mean - mean)
+    assert np.linalg.norm(A.T @ A - ref_cov) <= 1e-9 * np.linalg.norm(ref_cov)
+    assert float(nis) == pytest.approx(ref_nis, rel=1e-9)
+    # the anomalies about the posterior mean sum to zero: z_bar+ is the members' own mean
+    np.testing.assert_allclose(z_post.mean(axis=0), ref_mean, atol=1e-12)
+    assert np.linalg.norm(ref_cov) < 0.9 * np.linalg.norm(cov)       # the update did act
+
+
+def test_random_rotation_keeps_mean_and_covariance(x64):
+    """With a key the posterior members are rotated (Omega 1 = 1, Omega orthogonal): the same
+    mean and covariance as without, to float64 round-off (1e-10), but other members."""
+    rng = np.random.default_rng(3)
+    mean, cov = linear_problem(rng)
+    r = np.full(6, 0.05)
+    y = mean[:6] + 0.05
+    state = as_state(exact_ensemble(rng, mean, cov, E))
+    plain, nis0 = _analyse(state, jnp.asarray(y), jnp.asarray(r), observe="pose")
+    rotated, nis1 = _analyse(state, jnp.asarray(y), jnp.asarray(r), observe="pose",
+                             key=jax.random.key(0))
+    m0, A0 = (np.asarray(a) for a in mean_and_anomalies(plain))
+    m1, A1 = (np.asarray(a) for a in mean_and_anomalies(rotated))
+    np.testing.assert_allclose(m1, m0, atol=1e-10)
+    np.testing.assert_allclose(A1.T @ A1, A0.T @ A0, atol=1e-10)
+    assert float(nis1) == float(nis0)
+    assert np.abs(A1 - A0).max() > 1e-3 * np.abs(A0).max()
+
+
+def test_attitude_innovation_is_wrapped(x64):
+    """Yaw members around pi - 0.005 straddling the seam, measured yaw pi + 0.005 reported as
+    -pi + 0.005: the posterior equals the same problem shifted away from the seam (yaw - 1,
+    members and measurement), shifted back and wrapped, to 1e-10 (float64). Without the
+    wrapping the 2 pi innovation would throw the yaw mean by ~pi."""
+    rng = np.random.default_rng(4)
+    mean, cov = linear_problem(rng)
+    mean[5] = np.pi - 0.005
+    cov[5, :] *= 0.2
+    cov[:, 5] *= 0.2                                           # yaw spread ~0.01 rad
+    Z = exact_ensemble(rng, mean, cov, E)
+    y = mean[:6] + 0.01
+    r = jnp.full(6, 0.02)
+    shifted = Z.copy()
+    shifted[:, 5] -= 1.0
+    y_shift = y.copy()
+    y_shift[5] -= 1.0
+    wrapped, y_wrapped = Z.copy(), y.copy()
+    wrapped[:, 5] = np.pi - np.mod(np.pi - Z[:, 5], 2 * np.pi)
+    y_wrapped[5] = np.pi - np.mod(np.pi - y[5], 2 * np.pi)
+    assert (wrapped[:, 5] < 0).any() and (wrapped[:, 5] > 0).any() and y_wrapped[5] < 0
+    ref, nis_ref = _analyse(as_state(shifted), jnp.asarray(y_shift), r, observe="pose")
+    got, nis = _analyse(as_state(wrapped), jnp.asarray(y_wrapped), r, observe="pose")
+    ref_yaw = np.asarray(ref.members[:, 5]) + 1.0
+    diff = np.asarray(got.members[:, 5]) - ref_yaw
+    np.testing.assert_allclose(np.pi - np.mod(np.pi - diff, 2 * np.pi), 0.0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(got.members[:, :5]), np.asarray(ref.members[:, :5]),
+                               atol=1e-10)
+    assert float(nis) == pytest.approx(float(nis_ref), rel=1e-10)
+    yaw_mean = float(ensemble_mean(got)[0][5])
+    assert abs(np.pi - np.mod(np.pi - (yaw_mean - mean[5]), 2 * np.pi)) < 0.05
+
+
+def test_nis_is_chi2_on_a_consistent_problem(x64):
+    """Truth z ~ N(mean, cov), y = H z + v: with the ensemble exactly N(mean, cov), each NIS is
+    chi^2(m), so the mean of K = 2000 independent ones lies in chi^2_{.0005, .9995}(K m) / K
+    (a 99.9 % band: [5.73, 6.28] for m = 6). A filter told half the noise std (R / 4) is
+    inconsistent and must fall outside it (its NIS averages 9.9 here)."""
+    rng = np.random.default_rng(5)
+    mean, cov = linear_problem(rng)
+    state = as_state(exact_ensemble(rng, mean, cov, E))
+    m, K = 6, 2000
+    r = np.full(m, 0.05)
+    truth = rng.multivariate_normal(mean, cov, size=K)
+    Y = truth[:, :m] + r * rng.normal(size=(K, m))
+    batch = jax.jit(jax.vmap(lambda y, r: analyse(state, y, r, "pose")[1], in_axes=(0, None)))
+    lo, hi = nis_band(m, K, level=0.999)
+    good = float(np.mean(batch(jnp.asarray(Y), jnp.asarray(r))))
+    bad = float(np.mean(batch(jnp.asarray(Y), jnp.asarray(r / 2))))
+    print(f"mean NIS {good:.3f} (band {lo:.3f}..{hi:.3f}), with R/4: {bad:.3f}")
+    assert lo <= good <= hi
+    assert bad > hi
+
+
+def test_nis_band_matches_the_chi2_table():
+    """chi^2_{0.025}(10) = 3.247, chi^2_{0.975}(10) = 20.483 (standard tables, 3 decimals)."""
+    lo, hi = nis_band(10)
+    assert lo == pytest.approx(3.247, abs=1e-3) and hi == pytest.approx(20.483, abs=1e-3)
+    lo, hi = nis_band(5, 2)                       # chi^2(10) / 2
+    assert lo == pytest.approx(3.247 / 2, abs=1e-3) and hi == pytest.approx(20.483 / 2, abs=1e-3)
+
+
+def test_params_validation_is_one_line():
+    for bad, words in [(dict(estimate=("wrench", "drag")), "unknown parameter 'drag'"),
+                       (dict(estimate=("mass", "mass")), "named twice"),
+                       (dict(mass_std=0.0), "mass_std"),
+                       (dict(force_rate=-1.0), "force_rate"),
+                       (dict(state_rate=(0.0, 0.0, 0.01)), "state_rate"),
+                       (dict(com_std=float("nan")), "com_std")]:
+        with pytest.raises(UserError) as err:
+            EstimatorParams(**bad)
+        assert words in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(UserError, match="observe"):
+        analyse(EnsembleState(jnp.zeros((4, 12)), jnp.zeros((4, 0))), jnp.zeros(3), 0.1, "position")
+    p = EstimatorParams(estimate=("mass", "wrench", "com"))
+    assert p.names == ("mass_scale", "force_x", "force_y", "force_z", "torque_x", "torque_y",
+                       "torque_z", "com_x", "com_y", "com_z")
+    np.testing.assert_array_equal(p.theta_std, [0.1] + [1.0] * 3 + [0.1] * 3 + [0.02] * 3)
+    assert EstimatorParams(estimate="thrust").estimate == ("thrust",)
+
+
+def test_random_walk_has_the_stated_rates():
+    """Increments over one period have std rate * sqrt(T): E = 4096 samples estimate a std to
+    1 / sqrt(2 E) = 1.1 %, so 5 % relative is a 4.5-sigma band; position and attitude get none."""
+    p = EstimatorParams(estimate=("wrench", "mass"))
+    state = EnsembleState(jnp.zeros((4096, 12)), jnp.zeros((4096, 7)))
+    walked = jax.jit(random_walk, static_argnums=(2, 3))(state, jax.random.key(1), p, PERIOD)
+    got = np.concatenate([np.std(walked.members, axis=0), np.std(walked.theta, axis=0)])
+    want = np.concatenate([np.repeat(p.state_rate, 3), p.theta_rate]) * np.sqrt(PERIOD)
+    np.testing.assert_array_equal(got[want == 0], 0.0)
+    np.testing.assert_allclose(got[want > 0], want[want > 0], rtol=0.05)
+
+
+@pytest.fixture(scope="module")
+def step(vehicle):
+    """The estimator's one-period step (RK4, 2 x 0.125 s), compiled once for E members."""
+    return make_member_step(vehicle, PERIOD, max_dt=0.125)
+
+
+def test_member_parameters_change_the_mjx_forecast(vehicle, step):
+    """One period from hover at rest, the trim held, each member with its own parameters, against
+    rigid-body physics: all the accelerations below are constant over the period (a body-frame
+    torque about a principal axis from rest keeps its axis), and RK4 integrates a constant
+    acceleration exactly, so only float32 round-off remains: ~1e-6 on these sizes; tolerance
+    2e-5 m/s (rad/s), 1e-3 of the smallest effect (0.025)."""
+    m, (Ixx, Iyy, Izz), g, t = vehicle.mass, vehicle.inertia, 9.81, PERIOD
+    x = np.zeros((E, 12))
+    phys = np.tile(np.asarray(physical(EstimatorParams(estimate=()), jnp.zeros((1, 0))))[0],
+                   (E, 1))
+    phys[1, 6] = 1.2                  # mass x 1.2: a = g (1 / 1.2 - 1)
+    phys[2, 7] = 0.9                  # thrust x 0.9: a = -0.1 g
+    phys[3, 2] = 2.0                  # 2 N up (world): a = F / m
+    phys[4, 5] = 0.23                 # yaw torque (body): psi'' = tau / Izz
+    phys[5, 3] = 0.12                 # roll torque (body): phi'' = tau / Ixx
+    phys[6, 8] = 0.01                 # COM 1 cm forward: the thrust T pitches it, c T / Iyy
+    ctrl = np.tile(vehicle.trim, (E, 1))
+    ctrl[6] *= 1.1                    # T = 1.1 m g (at T = m g a lever of gravity would do too)
+    phys[7, 3], x[7, 5] = 0.12, np.pi / 2   # roll torque in the body frame of a yawed vehicle
+    out = np.asarray(step(jnp.asarray(x, jnp.float32), jnp.asarray(phys, jnp.float32),
+                          jnp.asarray(ctrl, jnp.float32)))
+    tol = 2e-5
+    np.testing.assert_allclose(out[0], 0.0, atol=tol)                        # hover holds
+    np.testing.assert_allclose(out[8:], 0.0, atol=tol)
+    for e, a in [(1, g * (1 / 1.2 - 1)), (2, -0.1 * g), (3, 2.0 / m)]:
+        assert out[e, 8] == pytest.approx(a * t, abs=tol)                    # vz
+        assert out[e, 2] == pytest.approx(a * t ** 2 / 2, abs=tol)           # z
+        np.testing.assert_allclose(out[e, [3, 4, 5, 9, 10, 11]], 0.0, atol=tol)
+    assert out[4, 11] == pytest.approx(0.23 / Izz * t, abs=tol)             # yaw rate
+    assert out[4, 5] == pytest.approx(0.23 / Izz * t ** 2 / 2, abs=tol)
+    assert out[5, 9] == pytest.approx(0.12 / Ixx * t, abs=tol)              # roll rate
+    assert out[6, 10] == pytest.approx(0.01 * 1.1 * m * g / Iyy * t, abs=tol)   # pitch rate
+    np.testing.assert_allclose(out[6, [9, 11]], 0.0, atol=tol)
+    assert out[7, 9] == pytest.approx(0.12 / Ixx * t, abs=tol)              # roll, not pitch
+    assert abs(out[7, 10]) <= tol and out[7, 5] == pytest.approx(np.pi / 2, abs=tol)
+
+
+def edited_model(vehicle, phys):
+    """The C MuJoCo model with the member's parameters (``member_model``'s edits), made from the
+    model's spec and compiled: editing an MjModel in place leaves its derived constants stale
+    (``body_subtreemass``, and a body compiled as "sameframe" ignores a new ``body_ipos``), which
+    C MuJoCo reads (it gave the nominal mass's acceleration, and no COM offset at all)."""
+    spec = mujoco.MjSpec.from_file(vehicle.path)
+    body = spec.body(vehicle.model.body(vehicle.body_id).name)
+    body.mass = body.mass * phys[6]
+    body.inertia = body.inertia * phys[6]
+    body.ipos = body.ipos + phys[8:11]
+    for act in spec.actuators:
+        act.gear = act.gear * phys[7]
+    return spec.compile()
+
+
+def c_mujoco_period(vehicle, x, phys, ctrl):
+    """One period of C MuJoCo (the model's RK4 at 5 ms) on ``edited_model``, the body-frame
+    torque rotated to the world at every step from the body's attitude (C MuJoCo's xfrc_applied
+    is a world wrench, held over a step)."""
+    m = edited_model(vehicle, phys)
+    d = mujoco.MjData(m)
+    b, qa, va = vehicle.body_id, vehicle.qpos_adr, vehicle.qvel_adr
+    d.qpos[qa:qa + 7], d.qvel[va:va + 6] = state_to_free_joint(np.asarray(x, float))
+    d.ctrl[:] = ctrl
+    mujoco.mj_forward(m, d)
+    for _ in range(round(PERIOD / m.opt.timestep)):
+        torque = np.zeros(3)
+        mujoco.mju_rotVecQuat(torque, phys[3:6], d.xquat[b])
+        d.xfrc_applied[b] = np.concatenate([phys[0:3], torque])
+        mujoco.mj_step(m, d)
+    return free_joint_to_state(d.qpos[qa:qa + 7], d.qvel[va:va + 6])
+
+
+def test_member_step_matches_c_mujoco_with_every_parameter(vehicle, step):
+    """Members in generic states (tilted, turning, moving) with every parameter off nominal at
+    once, against C MuJoCo on a model edited the same way (``c_mujoco_period``). The forecast's
+    RK4 at 0.125 s sits ~1e-5 from the plant's at 5 ms on such a period (integrate.py), the
+    torque's per-step hold in the reference another ~1e-5 rad/s (tau / I * omega * dt * T), and
+    float32 ~1e-6: tolerance 2e-4 on every variable, against effects of the parameters of
+    1e-2 and more (checked: the nominal model's step differs by far more)."""
+    rng = np.random.default_rng(8)
+    n = 4
+    x = np.zeros((E, 12))
+    x[:n] = np.concatenate([rng.normal(scale=0.5, size=(n, 3)), rng.normal(scale=0.2, size=(n, 3)),
+                            rng.normal(scale=0.5, size=(n, 3)), rng.normal(scale=0.3, size=(n, 3))],
+                           axis=1)
+    phys = np.tile(NOMINAL, (E, 1))
+    phys[:n, 0:3] = rng.normal(scale=1.0, size=(n, 3))
+    phys[:n, 3:6] = rng.normal(scale=0.1, size=(n, 3))
+    phys[:n, 6:8] = 1.0 + rng.uniform(-0.15, 0.15, size=(n, 2))
+    phys[:n, 8:11] = rng.normal(scale=0.02, size=(n, 3))
+    ctrl = vehicle.trim * (1.0 + 0.1 * rng.normal(size=vehicle.nu))
+    out = np.asarray(step(jnp.asarray(x, jnp.float32), jnp.asarray(phys, jnp.float32),
+                          jnp.asarray(ctrl, jnp.float32)))
+    nominal = np.asarray(step(jnp.asarray(x, jnp.float32), jnp.asarray(np.tile(NOMINAL, (E, 1)),
+                              jnp.float32), jnp.asarray(ctrl, jnp.float32)))
+    for e in range(n):
+        ref = c_mujoco_period(vehicle, x[e], phys[e], ctrl)
+        diff = out[e] - ref
+        diff[3:6] = np.pi - np.mod(np.pi - diff[3:6], 2 * np.pi)
+        assert np.abs(diff).max() <= 2e-4, (e, diff)
+        assert np.abs(nominal[e] - ref).max() > 1e-2
+
+
+# The twin's truths: a plant 10 % heavier than the model (body mass and inertia), or an external
+# wrench (world force, and a yaw torque, about the world z = the body's while level); the
+# collective that makes each hover on average; and the estimate's tolerances (force N, torque N m).
+TWINS = {
+    "mass": dict(truth=[1.1], lift=1.1, tol=[0.005]),
+    "wrench": dict(truth=[0.5, 0.0, -1.5, 0.0, 0.0, 0.05], lift=1.0, tol=[0.1] * 3 + [0.01] * 3),
+}
+
+
+@pytest.mark.parametrize("case", list(TWINS))
+def test_identical_twin_learns_the_parameter(vehicle, step, case):
+    """Identical twin against the C MuJoCo plant (its 5 ms RK4 sits ~1e-6 m from the forecast's
+    0.125 s steps, far below the noise), the truth as in TWINS, the filter's prior mean a draw
+    from its prior about the true state (so the truth is a draw from the prior), noisy pose
+    measurements (5 mm, 5 mrad), 40 periods (10 s) of a varying collective, E = 32. The filter's
+    random walks are small (the truth has none): each parameter converges within its tolerance
+    and 3 posterior std, the position within 3 noise std, and the NIS averaged over the run lies
+    in its 95 % chi^2 band (K m = 240 dof: [4.97, 7.12]), a consistent filter. Measured over
+    seeds 0-9 (the test runs seed 0): mean NIS 6.44 (mass; 8 of 10 runs inside the band, the
+    others just above, 7.14 and 7.45: E = 32's sampling error makes the filter slightly
+    overconfident; inflation 1.03 brings it to 6.02) and 6.19 (wrench; 9 of 10 inside, one at
+    4.89); mass within 8e-4 of 1.1 (posterior std ~1e-3), force within 0.05 N (std ~0.02 N)."""
+    twin = TWINS[case]
+    plant = Plant(vehicle, PERIOD)
+    b = vehicle.body_id
+    if case == "mass":
+        plant.model.body_mass[b] *= 1.1
+        plant.model.body_inertia[b] *= 1.1
+    plant.reset(np.zeros(12))
+    if case == "wrench":
+        plant.data.xfrc_applied[b] = twin["truth"]               # kept by mj_step: an input
+    params = EstimatorParams(estimate=(case,), state_rate=(0.0, 0.0, 1e-3, 1e-3),
+                             force_rate=1e-2, torque_rate=1e-3, mass_rate=1e-3)
+    r = np.full(6, 0.005)
+    rng = np.random.default_rng(0)
+    key = jax.random.key(0)
+    x0 = plant.state() + np.repeat(params.state_std, 3) * rng.normal(size=12)
+    ens = init(params, x0, key, E)
+    nis, K = [], 40
+    for k in range(K):
+        u = vehicle.trim * (twin["lift"] + 0.05 * np.sin(0.7 * k))
+        plant.step(u)
+        key, kf = jax.random.split(key)
+        ens = forecast(ens, jnp.asarray(u, jnp.float32), kf, step, params, PERIOD)
+        y = plant.state()[:6] + r * rng.normal(size=6)
+        ens, n = _analyse(ens, jnp.asarray(y, jnp.float32), jnp.asarray(r, jnp.float32),
+                          observe="pose")
+        nis.append(float(n))
+    mean, std = (np.asarray(a, float) for a in parameter_stats(ens))
+    err = np.abs(np.asarray(ensemble_mean(ens)[0][:3]) - plant.state()[:3]).max()
+    lo, hi = nis_band(6, K)
+    print(f"{case}: {np.round(mean, 4)} +- {np.round(std, 4)} (truth {twin['truth']}), "
+          f"position error {err:.4f} m, mean NIS {np.mean(nis):.2f} (band {lo:.2f}..{hi:.2f})")
+    assert np.all(np.abs(mean - twin["truth"]) <= np.minimum(twin["tol"], 3 * std))
+    assert lo <= np.mean(nis) <= hi
+    assert err <= 3 * r[0]
