@@ -37,6 +37,7 @@ from .errors import UserError
 from .integrate import TABLEAUS, JointLayout, rk_step
 from .model import Vehicle
 from .plant import steps_per_period
+from .runtime import jit
 from .state import free_joint_to_state, state_to_free_joint, wrap_angle, ANGLE_MASK
 
 # The canonical physical parameters, (E, 11): what the MJX step reads, whatever is estimated.
@@ -193,7 +194,8 @@ def member_model(mx, vehicle: Vehicle, phys):
     reaction alike), the body's inertial frame shifted. ``phys`` (11,) may be a vmapped tracer,
     so the fields come out batched. Only the vehicle's own body changes: the models it accepts
     are one rigid body (model.py); ``body_subtreemass`` of the body follows its mass (MJX's
-    smooth dynamics do not read it, the world body's is left as loaded)."""
+    smooth dynamics do not read it, the world body's is left as loaded). ``mx`` must come from
+    ``member_base_model`` for a COM offset to act fully."""
     b = vehicle.body_id
     s = phys[6]
     return mx.tree_replace({
@@ -266,7 +268,7 @@ def make_member_step(vehicle: Vehicle, control_period: float, max_dt: float = 0.
         q, v = jax.lax.fori_loop(0, substeps, substep, (qpos, qvel))
         return free_joint_to_state(q[qa:qa + 7], v[va:va + 6])
 
-    members_step = jax.jit(jax.vmap(one))
+    members_step = jit(jax.vmap(one))              # runtime.jit: the forecast's XLA options
 
     def step(members, phys, ctrl):
         # One command for all, or one each: always (E, nu) into one compiled program.

@@ -14,10 +14,9 @@ import numpy as np
 import pytest
 
 from empc_mj.errors import UserError
-from empc_mj.estimator import (NOMINAL, EnsembleState, EstimatorParams, analyse, ensemble_mean, forecast,
-                               init, make_member_step, mean_and_anomalies, nis_band,
+from empc_mj.estimator import (NOMINAL, EnsembleState, EstimatorParams, analyse, ensemble_mean,
+                               forecast, init, make_member_step, mean_and_anomalies, nis_band,
                                parameter_stats, physical, random_walk)
-from empc_mj.plant import Plant
 from empc_mj.state import free_joint_to_state, state_to_free_joint
 
 E = 32
@@ -263,27 +262,35 @@ def edited_model(vehicle, phys):
     return spec.compile()
 
 
-def c_mujoco_period(vehicle, x, phys, ctrl):
-    """One period of C MuJoCo (the model's RK4 at 5 ms) on ``edited_model``, the body-frame
-    torque rotated to the world at every step from the body's attitude (C MuJoCo's xfrc_applied
-    is a world wrench, held over a step)."""
-    m = edited_model(vehicle, phys)
-    d = mujoco.MjData(m)
-    b, qa, va = vehicle.body_id, vehicle.qpos_adr, vehicle.qvel_adr
-    d.qpos[qa:qa + 7], d.qvel[va:va + 6] = state_to_free_joint(np.asarray(x, float))
-    d.ctrl[:] = ctrl
-    mujoco.mj_forward(m, d)
-    for _ in range(round(PERIOD / m.opt.timestep)):
+class CPlant:
+    """C MuJoCo (the model's RK4 at 5 ms) on ``edited_model``, one control period a ``step``,
+    the body-frame torque rotated to the world at every step from the body's attitude (C
+    MuJoCo's xfrc_applied is a world wrench, held over a step)."""
+
+    def __init__(self, vehicle, phys, x):
+        self.m, self.phys = edited_model(vehicle, phys), np.asarray(phys, float)
+        self.d = mujoco.MjData(self.m)
+        self.b, self.qa, self.va = vehicle.body_id, vehicle.qpos_adr, vehicle.qvel_adr
+        q7, v6 = state_to_free_joint(np.asarray(x, float))
+        self.d.qpos[self.qa:self.qa + 7], self.d.qvel[self.va:self.va + 6] = q7, v6
+        mujoco.mj_forward(self.m, self.d)
+
+    def step(self, ctrl):
+        self.d.ctrl[:] = ctrl
         torque = np.zeros(3)
-        mujoco.mju_rotVecQuat(torque, phys[3:6], d.xquat[b])
-        d.xfrc_applied[b] = np.concatenate([phys[0:3], torque])
-        mujoco.mj_step(m, d)
-    return free_joint_to_state(d.qpos[qa:qa + 7], d.qvel[va:va + 6])
+        for _ in range(round(PERIOD / self.m.opt.timestep)):
+            mujoco.mju_rotVecQuat(torque, self.phys[3:6], self.d.xquat[self.b])
+            self.d.xfrc_applied[self.b] = np.concatenate([self.phys[0:3], torque])
+            mujoco.mj_step(self.m, self.d)
+
+    def state(self):
+        return free_joint_to_state(self.d.qpos[self.qa:self.qa + 7],
+                                   self.d.qvel[self.va:self.va + 6])
 
 
 def test_member_step_matches_c_mujoco_with_every_parameter(vehicle, step):
     """Members in generic states (tilted, turning, moving) with every parameter off nominal at
-    once, against C MuJoCo on a model edited the same way (``c_mujoco_period``). The forecast's
+    once, against C MuJoCo on a model edited the same way (``CPlant``). The forecast's
     RK4 at 0.125 s sits ~1e-5 from the plant's at 5 ms on such a period (integrate.py), the
     torque's per-step hold in the reference another ~1e-5 rad/s (tau / I * omega * dt * T), and
     float32 ~1e-6: tolerance 2e-4 on every variable, against effects of the parameters of
@@ -305,44 +312,42 @@ def test_member_step_matches_c_mujoco_with_every_parameter(vehicle, step):
     nominal = np.asarray(step(jnp.asarray(x, jnp.float32), jnp.asarray(np.tile(NOMINAL, (E, 1)),
                               jnp.float32), jnp.asarray(ctrl, jnp.float32)))
     for e in range(n):
-        ref = c_mujoco_period(vehicle, x[e], phys[e], ctrl)
+        plant = CPlant(vehicle, phys[e], x[e])
+        plant.step(ctrl)
+        ref = plant.state()
         diff = out[e] - ref
         diff[3:6] = np.pi - np.mod(np.pi - diff[3:6], 2 * np.pi)
         assert np.abs(diff).max() <= 2e-4, (e, diff)
         assert np.abs(nominal[e] - ref).max() > 1e-2
 
 
-# The twin's truths: a plant 10 % heavier than the model (body mass and inertia), or an external
-# wrench (world force, and a yaw torque, about the world z = the body's while level); the
-# collective that makes each hover on average; and the estimate's tolerances (force N, torque N m).
+# The twin's truths (PHYSICAL's columns): a plant 10 % heavier than the model (body mass and
+# inertia), or an external wrench (a world force and a body yaw torque); the collective that
+# makes each hover on average; the estimate's tolerances (scale; force N, torque N m).
 TWINS = {
-    "mass": dict(truth=[1.1], lift=1.1, tol=[0.005]),
-    "wrench": dict(truth=[0.5, 0.0, -1.5, 0.0, 0.0, 0.05], lift=1.0, tol=[0.1] * 3 + [0.01] * 3),
+    "mass": dict(truth={6: 1.1}, lift=1.1, tol=[0.005]),
+    "wrench": dict(truth={0: 0.5, 2: -1.5, 5: 0.05}, lift=1.0, tol=[0.1] * 3 + [0.01] * 3),
 }
 
 
 @pytest.mark.parametrize("case", list(TWINS))
 def test_identical_twin_learns_the_parameter(vehicle, step, case):
-    """Identical twin against the C MuJoCo plant (its 5 ms RK4 sits ~1e-6 m from the forecast's
-    0.125 s steps, far below the noise), the truth as in TWINS, the filter's prior mean a draw
-    from its prior about the true state (so the truth is a draw from the prior), noisy pose
-    measurements (5 mm, 5 mrad), 40 periods (10 s) of a varying collective, E = 32. The filter's
-    random walks are small (the truth has none): each parameter converges within its tolerance
-    and 3 posterior std, the position within 3 noise std, and the NIS averaged over the run lies
-    in its 95 % chi^2 band (K m = 240 dof: [4.97, 7.12]), a consistent filter. Measured over
-    seeds 0-9 (the test runs seed 0): mean NIS 6.44 (mass; 8 of 10 runs inside the band, the
-    others just above, 7.14 and 7.45: E = 32's sampling error makes the filter slightly
-    overconfident; inflation 1.03 brings it to 6.02) and 6.19 (wrench; 9 of 10 inside, one at
-    4.89); mass within 8e-4 of 1.1 (posterior std ~1e-3), force within 0.05 N (std ~0.02 N)."""
+    """Identical twin against the C MuJoCo plant (``CPlant``: its 5 ms RK4 sits ~1e-6 m from
+    the forecast's 0.125 s steps, far below the noise), the truth as in TWINS, the filter's prior
+    mean a draw from its prior about the true state (so the truth is a draw from the prior),
+    noisy pose measurements (5 mm, 5 mrad), 40 periods (10 s) of a varying collective, E = 32.
+    The filter's random walks are small (the truth has none). Each parameter converges within
+    its tolerance and 3 posterior std, the position within 3 noise std, and the NIS averaged over
+    the run lies in its 95 % chi^2 band (K m = 240 dof: [4.97, 7.12]), a consistent filter.
+    Measured over seeds 0-9 (the test runs seed 0): mean NIS 5.94 (mass; 8 of 10 runs inside
+    the band, the others at 4.88 and 7.18) and 6.19 (wrench; 9 of 10, one at 4.89), as a
+    consistent filter's 95 % band should give; mass within 1.2e-3 of 1.1 (posterior std
+    ~1e-3), force within 0.045 N (std ~0.022 N), every error within 2.1 std."""
     twin = TWINS[case]
-    plant = Plant(vehicle, PERIOD)
-    b = vehicle.body_id
-    if case == "mass":
-        plant.model.body_mass[b] *= 1.1
-        plant.model.body_inertia[b] *= 1.1
-    plant.reset(np.zeros(12))
-    if case == "wrench":
-        plant.data.xfrc_applied[b] = twin["truth"]               # kept by mj_step: an input
+    phys = NOMINAL.copy()
+    phys[list(twin["truth"])] = list(twin["truth"].values())
+    plant = CPlant(vehicle, phys, np.zeros(12))
+    truth = phys[list(EstimatorParams(estimate=(case,)).columns)]
     params = EstimatorParams(estimate=(case,), state_rate=(0.0, 0.0, 1e-3, 1e-3),
                              force_rate=1e-2, torque_rate=1e-3, mass_rate=1e-3)
     r = np.full(6, 0.005)
@@ -363,8 +368,8 @@ def test_identical_twin_learns_the_parameter(vehicle, step, case):
     mean, std = (np.asarray(a, float) for a in parameter_stats(ens))
     err = np.abs(np.asarray(ensemble_mean(ens)[0][:3]) - plant.state()[:3]).max()
     lo, hi = nis_band(6, K)
-    print(f"{case}: {np.round(mean, 4)} +- {np.round(std, 4)} (truth {twin['truth']}), "
+    print(f"{case}: {np.round(mean, 4)} +- {np.round(std, 4)} (truth {truth}), "
           f"position error {err:.4f} m, mean NIS {np.mean(nis):.2f} (band {lo:.2f}..{hi:.2f})")
-    assert np.all(np.abs(mean - twin["truth"]) <= np.minimum(twin["tol"], 3 * std))
+    assert np.all(np.abs(mean - truth) <= np.minimum(twin["tol"], 3 * std))
     assert lo <= np.mean(nis) <= hi
     assert err <= 3 * r[0]
