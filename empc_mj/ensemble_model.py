@@ -153,13 +153,13 @@ def _groups(four) -> np.ndarray:
 def init(params: EstimatorParams, x0, key, ensemble: int) -> EnsembleState:
     """E members around the state x0 (12,) and the nominal parameters, with the prior spreads:
     x_e = x0 + diag(state_std) eps_e, theta_e = theta_nominal + diag(theta_std) eta_e."""
-    kx, kt = jax.random.split(key)
     x0 = jnp.asarray(x0, jnp.result_type(float))
     P = len(params.columns)
-    members = x0 + _groups(params.state_std) * jax.random.normal(kx, (ensemble, 12), x0.dtype)
+    # One draw for both (each jax.random.normal is a ~1 s compile of its own on the CPU).
+    eps = jax.random.normal(key, (ensemble, 12 + P), x0.dtype)           # (E, 12 + P)
+    members = x0 + _groups(params.state_std) * eps[:, :12]
     members = jnp.where(ANGLE_MASK, wrap_angle(members), members)
-    theta = NOMINAL[list(params.columns)] + params.theta_std * jax.random.normal(
-        kt, (ensemble, P), x0.dtype)
+    theta = NOMINAL[list(params.columns)] + params.theta_std * eps[:, 12:]
     return EnsembleState(members, theta)
 
 
@@ -172,17 +172,20 @@ def physical(params: EstimatorParams, theta):
 
 def random_walk(state: EnsembleState, key, params: EstimatorParams, period: float):
     """The process noise of one period T: x += q_x sqrt(T) eps, theta += q_theta sqrt(T) eta."""
-    kx, kt = jax.random.split(key)
     x, th = state.members, state.theta
     sx = jnp.asarray(_groups(params.state_rate) * math.sqrt(period), x.dtype)
     st = jnp.asarray(params.theta_rate * math.sqrt(period), th.dtype)
-    x = x + sx * jax.random.normal(kx, x.shape, x.dtype)
-    th = th + st * jax.random.normal(kt, th.shape, th.dtype)
+    eps = jax.random.normal(key, (x.shape[0], 12 + th.shape[1]), x.dtype)   # one draw: init
+    x = x + sx * eps[:, :12]
+    th = th + st * eps[:, 12:]
     return EnsembleState(jnp.where(ANGLE_MASK, wrap_angle(x), x), th)
 
 
 def _rotate(q, v):
-    """v (3,) from the frame of the unit quaternion q (wxyz) to the world: R(q) v."""
+    """v (3,) from the frame of the quaternion q (wxyz) to the world: R(q) v. q is normalised
+    first: a Runge-Kutta stage's quaternion is off unit length by O((omega dt)^2), which would
+    scale the torque by its squared norm (MJX's kinematics normalise theirs too)."""
+    q = q / jnp.linalg.norm(q)
     w, u = q[0], q[1:]
     t = 2.0 * jnp.cross(u, v)
     return v + w * t + jnp.cross(u, t)

@@ -92,6 +92,22 @@ def test_analysis_equals_the_kalman_filter(x64, method, observe, m):
     assert np.linalg.norm(ref_cov) < 0.9 * np.linalg.norm(cov)       # the update did act
 
 
+def test_inflation_is_the_kalman_filter_on_the_inflated_prior(x64):
+    """``inflation`` lambda scales the prior anomalies: the update is the Kalman filter's with
+    prior covariance lambda^2 P (float64, 1e-9 relative as above)."""
+    rng = np.random.default_rng(2)
+    mean, cov = linear_problem(rng)
+    r = np.full(12, 0.05)
+    y = mean[:12] + 0.1
+    post, nis = _analyse(as_state(exact_ensemble(rng, mean, cov, E)), jnp.asarray(y),
+                         jnp.asarray(r), inflation=1.3)
+    ref_mean, ref_cov, ref_nis = kalman(mean, 1.69 * cov, y, r, 12)
+    got_mean, A = (np.asarray(a) for a in mean_and_anomalies(post))
+    assert np.linalg.norm(got_mean - ref_mean) <= 1e-9 * np.linalg.norm(ref_mean - mean)
+    assert np.linalg.norm(A.T @ A - ref_cov) <= 1e-9 * np.linalg.norm(ref_cov)
+    assert float(nis) == pytest.approx(ref_nis, rel=1e-9)
+
+
 def test_random_rotation_keeps_mean_and_covariance(x64):
     """With a key the posterior members are rotated (Omega 1 = 1, Omega orthogonal): the same
     mean and covariance as without, to float64 round-off (1e-10), but other members."""
@@ -192,7 +208,7 @@ def test_params_validation_is_one_line():
     assert EstimatorParams(estimate="thrust").estimate == ("thrust",)
 
 
-def test_random_walk_has_the_stated_rates():
+def test_prior_and_random_walk_have_the_stated_spreads():
     """Increments over one period have std rate * sqrt(T): E = 4096 samples estimate a std to
     1 / sqrt(2 E) = 1.1 %, so 5 % relative is a 4.5-sigma band; position and attitude get none."""
     p = EstimatorParams(estimate=("wrench", "mass"))
@@ -202,6 +218,15 @@ def test_random_walk_has_the_stated_rates():
     want = np.concatenate([np.repeat(p.state_rate, 3), p.theta_rate]) * np.sqrt(PERIOD)
     np.testing.assert_array_equal(got[want == 0], 0.0)
     np.testing.assert_allclose(got[want > 0], want[want > 0], rtol=0.05)
+    # init: the prior about x0 and the nominal parameters, with the stated spreads (same band;
+    # the means to 5 standard errors, 5 / sqrt(E) std)
+    x0 = np.linspace(-0.5, 0.5, 12)
+    prior = jax.jit(init, static_argnums=(0, 3))(p, jnp.asarray(x0), jax.random.key(2), 4096)
+    want = np.concatenate([np.repeat(p.state_std, 3), p.theta_std])
+    Z = np.concatenate([np.asarray(prior.members), np.asarray(prior.theta)], axis=1)
+    np.testing.assert_allclose(Z.std(axis=0), want, rtol=0.05)
+    nominal = np.concatenate([x0, NOMINAL[list(p.columns)]])
+    assert np.all(np.abs(Z.mean(axis=0) - nominal) <= 5 * want / np.sqrt(4096))
 
 
 @pytest.fixture(scope="module")
@@ -293,8 +318,8 @@ def test_member_step_matches_c_mujoco_with_every_parameter(vehicle, step):
     once, against C MuJoCo on a model edited the same way (``CPlant``). The forecast's
     RK4 at 0.125 s sits ~1e-5 from the plant's at 5 ms on such a period (integrate.py), the
     torque's per-step hold in the reference another ~1e-5 rad/s (tau / I * omega * dt * T), and
-    float32 ~1e-6: tolerance 2e-4 on every variable, against effects of the parameters of
-    1e-2 and more (checked: the nominal model's step differs by far more)."""
+    float32 ~1e-6: tolerance 2e-4 on every variable (measured: 5.0e-5 at most), against effects
+    of the parameters of 1e-2 and more (checked: the nominal model's step differs by more)."""
     rng = np.random.default_rng(8)
     n = 4
     x = np.zeros((E, 12))
@@ -311,14 +336,17 @@ def test_member_step_matches_c_mujoco_with_every_parameter(vehicle, step):
                           jnp.asarray(ctrl, jnp.float32)))
     nominal = np.asarray(step(jnp.asarray(x, jnp.float32), jnp.asarray(np.tile(NOMINAL, (E, 1)),
                               jnp.float32), jnp.asarray(ctrl, jnp.float32)))
+    worst = 0.0
     for e in range(n):
         plant = CPlant(vehicle, phys[e], x[e])
         plant.step(ctrl)
         ref = plant.state()
         diff = out[e] - ref
         diff[3:6] = np.pi - np.mod(np.pi - diff[3:6], 2 * np.pi)
+        worst = max(worst, np.abs(diff).max())
         assert np.abs(diff).max() <= 2e-4, (e, diff)
         assert np.abs(nominal[e] - ref).max() > 1e-2
+    print(f"largest difference from C MuJoCo {worst:.2e}")
 
 
 # The twin's truths (PHYSICAL's columns): a plant 10 % heavier than the model (body mass and
@@ -332,17 +360,19 @@ TWINS = {
 
 @pytest.mark.parametrize("case", list(TWINS))
 def test_identical_twin_learns_the_parameter(vehicle, step, case):
-    """Identical twin against the C MuJoCo plant (``CPlant``: its 5 ms RK4 sits ~1e-6 m from
-    the forecast's 0.125 s steps, far below the noise), the truth as in TWINS, the filter's prior
+    """Identical twin against the C MuJoCo plant (``CPlant``: its 5 ms RK4 sits within 5e-5 of
+    the forecast's 0.125 s steps over a period, test above, far below the noise), the truth as
+    in TWINS, the filter's prior
     mean a draw from its prior about the true state (so the truth is a draw from the prior),
     noisy pose measurements (5 mm, 5 mrad), 40 periods (10 s) of a varying collective, E = 32.
     The filter's random walks are small (the truth has none). Each parameter converges within
     its tolerance and 3 posterior std, the position within 3 noise std, and the NIS averaged over
     the run lies in its 95 % chi^2 band (K m = 240 dof: [4.97, 7.12]), a consistent filter.
-    Measured over seeds 0-9 (the test runs seed 0): mean NIS 5.94 (mass; 8 of 10 runs inside
-    the band, the others at 4.88 and 7.18) and 6.19 (wrench; 9 of 10, one at 4.89), as a
-    consistent filter's 95 % band should give; mass within 1.2e-3 of 1.1 (posterior std
-    ~1e-3), force within 0.045 N (std ~0.022 N), every error within 2.1 std."""
+    Measured over seeds 0-9 (the test runs seed 0): mean NIS 5.81 (mass; 8 of 10 runs inside
+    the band, the others at 4.88 and 4.83: the filter's random walks, which the truth lacks, make
+    it a little underconfident) and 5.96 (wrench; 8 of 10, the others at 4.89 and 7.14); mass
+    within 1.1e-3 of 1.1 (posterior std ~1e-3), force within 0.034 N (std ~0.022 N), every
+    error within 2 std."""
     twin = TWINS[case]
     phys = NOMINAL.copy()
     phys[list(twin["truth"])] = list(twin["truth"].values())
