@@ -37,7 +37,6 @@ from .errors import UserError
 from .integrate import TABLEAUS, JointLayout, rk_step
 from .model import Vehicle
 from .plant import steps_per_period
-from .runtime import jit
 from .state import free_joint_to_state, state_to_free_joint, wrap_angle, ANGLE_MASK
 
 # The canonical physical parameters, (E, 11): what the MJX step reads, whatever is estimated.
@@ -271,7 +270,10 @@ def make_member_step(vehicle: Vehicle, control_period: float, max_dt: float = 0.
         q, v = jax.lax.fori_loop(0, substeps, substep, (qpos, qvel))
         return free_joint_to_state(q[qa:qa + 7], v[va:va + 6])
 
-    members_step = jit(jax.vmap(one))              # runtime.jit: the forecast's XLA options
+    # Plain jax.jit, so that it nests: inside the closed loop's one compiled cycle it is
+    # inlined, and the cycle's own ``runtime.jit`` sets the XLA options (which JAX accepts on
+    # a top-level jit only); called alone it compiles once per shape.
+    members_step = jax.jit(jax.vmap(one))
 
     def step(members, phys, ctrl):
         # One command for all, or one each: always (E, nu) into one compiled program.

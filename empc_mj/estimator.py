@@ -93,7 +93,7 @@ def analyse(state: EnsembleState, measurement, obs_noise_std, observe: str = "st
     The normalised innovation squared of the ensemble mean,
 
         NIS = (y - H z_bar)^T (H P H^T + R)^{-1} (y - H z_bar) = d^T (S^T S + I)^{-1} d
-            = |d|^2 - sum_i sigma_i^2 / (sigma_i^2 + 1) (w_i^T d)^2,
+            = sum_i (w_i^T d)^2 / (sigma_i^2 + 1) + |(I - W W^T) d|^2,
 
     is chi^2 with m degrees of freedom when the forecast's spread is right (``nis_band``).
 
@@ -129,7 +129,10 @@ def analyse(state: EnsembleState, measurement, obs_noise_std, observe: str = "st
         wd = Wt @ d                                                   # (k,)
         z_post = z_bar + (V @ (sig / (sig ** 2 + 1.0) * wd)) @ A      # (n,)
         A_post = A + V @ ((1.0 / jnp.sqrt(sig ** 2 + 1.0) - 1.0)[:, None] * (V.T @ A))
-        nis = d @ d - jnp.sum(sig ** 2 / (sig ** 2 + 1.0) * wd ** 2)
+        # NIS as a sum of positive terms (no cancellation of |d|^2 against the resolved part,
+        # which costs float32 ~1e-7 sigma_max^2): the span of W, and d's part outside it (zero
+        # when E > m, round-off aside).
+        nis = jnp.sum(wd ** 2 / (sig ** 2 + 1.0)) + jnp.sum((d - wd @ Wt) ** 2)
     elif method == "gram":
         lam, W = jnp.linalg.eigh(S.T @ S)                             # (m,), (m, m)
         lam = jnp.maximum(lam, 0.0)                                   # round-off below 0

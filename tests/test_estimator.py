@@ -349,6 +349,22 @@ def test_member_step_matches_c_mujoco_with_every_parameter(vehicle, step):
     print(f"largest difference from C MuJoCo {worst:.2e}")
 
 
+def test_forecast_and_analysis_trace_as_one_program(vehicle, step):
+    """The estimator's cycle, forecast then analysis, traces as one program under the closed
+    loop's ``runtime.jit`` (the step's own jit nests), so the loop can keep one compiled call
+    per cycle; traced only (a jaxpr), not compiled, to keep the test cheap."""
+    from empc_mj.runtime import jit
+    params = EstimatorParams(estimate=("wrench", "mass"))
+
+    def cycle(state, u, y, key):
+        kf, ka = jax.random.split(key)
+        return analyse(forecast(state, u, kf, step, params, PERIOD), y, 0.01, "pose", ka)
+    state = init(params, jnp.zeros(12), jax.random.key(0), E)
+    args = (state, jnp.asarray(vehicle.trim, jnp.float32), jnp.zeros(6), jax.random.key(1))
+    out = jax.eval_shape(jit(cycle), *args)
+    assert out[0].members.shape == (E, 12) and out[0].theta.shape == (E, 7) and out[1].shape == ()
+
+
 # The twin's truths (PHYSICAL's columns): a plant 10 % heavier than the model (body mass and
 # inertia), or an external wrench (a world force and a body yaw torque); the collective that
 # makes each hover on average; the estimate's tolerances (scale; force N, torque N m).
