@@ -3,13 +3,14 @@
 The analysis on linear-Gaussian problems against a dense Kalman filter written here in NumPy
 float64 (the ensemble built with exactly the prior mean and covariance, so that the two must
 agree to round-off); the NIS against its chi^2 law; the per-member MJX forecast against
-closed-form rigid-body physics; and a short identical-twin run against C MuJoCo with a heavier
-plant. The linear tests run under x64, the MJX ones in the forecast's float32.
+closed-form rigid-body physics and against C MuJoCo on models compiled with the same edits; and
+short identical-twin runs against C MuJoCo with a heavier plant or an external wrench. The
+linear tests run under x64, the MJX ones in the forecast's float32.
 """
 
 import jax
-import mujoco
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
@@ -30,9 +31,9 @@ def x64():
 
 
 def exact_ensemble(rng, mean, cov, E):
-    """Members whose sample mean and (ddof 1) covariance are exactly ``mean`` and ``cov``: the
-    anomalies Q cov^(1/2) / ..., Q (E, n) orthonormal columns orthogonal to the ones vector, and
-    cov^(1/2) the symmetric square root."""
+    """Members whose sample mean and (ddof 1) covariance are exactly ``mean`` and ``cov``:
+    mean + sqrt(E - 1) Q cov^(1/2), Q (E, n) orthonormal columns orthogonal to the ones vector
+    (zero-mean anomalies, Q^T Q = I), cov^(1/2) the symmetric square root."""
     n = mean.size
     Q, _ = np.linalg.qr(np.column_stack([np.ones(E), rng.normal(size=(E, n))]))
     lam, U = np.linalg.eigh(cov)
@@ -206,6 +207,12 @@ def test_params_validation_is_one_line():
                        "torque_z", "com_x", "com_y", "com_z")
     np.testing.assert_array_equal(p.theta_std, [0.1] + [1.0] * 3 + [0.1] * 3 + [0.02] * 3)
     assert EstimatorParams(estimate="thrust").estimate == ("thrust",)
+    # theta's columns land in their PHYSICAL places, the rest nominal
+    phys = np.asarray(physical(EstimatorParams(estimate=("com", "mass")),
+                               jnp.asarray([[0.01, 0.02, 0.03, 1.1]])))
+    want = NOMINAL.copy()
+    want[[8, 9, 10, 6]] = [0.01, 0.02, 0.03, 1.1]
+    np.testing.assert_allclose(phys, want[None], rtol=1e-6)
 
 
 def test_prior_and_random_walk_have_the_stated_spreads():
@@ -236,15 +243,14 @@ def step(vehicle):
 
 
 def test_member_parameters_change_the_mjx_forecast(vehicle, step):
-    """One period from hover at rest, the trim held, each member with its own parameters, against
-    rigid-body physics: all the accelerations below are constant over the period (a body-frame
-    torque about a principal axis from rest keeps its axis), and RK4 integrates a constant
-    acceleration exactly, so only float32 round-off remains: ~1e-6 on these sizes; tolerance
-    2e-5 m/s (rad/s), 1e-3 of the smallest effect (0.025)."""
+    """One period from hover at rest, the trim held (1.1 x for the COM member), each member with
+    its own parameters, against rigid-body physics: all the accelerations below are constant
+    over the period (a body-frame torque about a principal axis from rest keeps its axis), and
+    RK4 integrates a constant acceleration exactly, so only float32 round-off remains: ~1e-6 on
+    these sizes; tolerance 2e-5 m/s (rad/s), 1e-3 of the smallest effect (0.025)."""
     m, (Ixx, Iyy, Izz), g, t = vehicle.mass, vehicle.inertia, 9.81, PERIOD
     x = np.zeros((E, 12))
-    phys = np.tile(np.asarray(physical(EstimatorParams(estimate=()), jnp.zeros((1, 0))))[0],
-                   (E, 1))
+    phys = np.tile(NOMINAL, (E, 1))
     phys[1, 6] = 1.2                  # mass x 1.2: a = g (1 / 1.2 - 1)
     phys[2, 7] = 0.9                  # thrust x 0.9: a = -0.1 g
     phys[3, 2] = 2.0                  # 2 N up (world): a = F / m
