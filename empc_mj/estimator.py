@@ -97,6 +97,10 @@ def analyse(state: EnsembleState, measurement, obs_noise_std, observe: str = "st
 
     is chi^2 with m degrees of freedom when the forecast's spread is right (``nis_band``).
 
+    Attitude is the paper's ZYX Euler angles, updated as a vector about the ensemble's mean with
+    wrapped differences: sound while the spread is small and pitch keeps away from +-pi/2 (the
+    state's own singularity, where its Euler rates blow up).
+
     ``key`` (optional) applies a random mean-preserving rotation A+ <- Omega A+, Omega
     orthogonal with Omega 1 = 1 (Sakov & Oke 2008): the same mean and covariance, the members
     redistributed, which keeps outliers from building up over many analyses. It costs two
