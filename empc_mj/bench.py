@@ -21,11 +21,12 @@ from mujoco import rollout
 
 from . import runtime
 from .controller import EMPC, EMPCParams
+from .cycle_call import result_reading
 from .errors import UserError
 from .forecast import ForecastSpec, forecast_model, make_forecast
 from .model import DEFAULT_MODEL, analyse
 from .plant import Plant
-from .runtime import jit, single_threaded_blas
+from .runtime import RuntimeOptions, jit, single_threaded_blas
 from .state import state_to_free_joint, wrap_error
 
 
@@ -89,19 +90,15 @@ def bench_forecast(ensembles=(16, 100, 1024), horizon=1.0, control_period=0.25,
     integrator, its dynamics (``ForecastSpec.dynamics``), loop unrolling, MJX's implementation
     (``impl``), the update's method, ``xla_defaults`` (XLA's default CPU options instead of
     ``runtime.cpu_compiler_options``) and how the cycle's result comes back (``transfers``,
-    ``runtime.pinned_host``)."""
+    ``cycle_call.pinned_host``): both as ``runtime.RuntimeOptions``."""
     _check(ensembles, horizon, control_period, forecast_dt, repeats, unroll, threads)
     if transfers not in runtime.TRANSFER_KINDS:
         raise UserError(f"bench: transfers must be one of {', '.join(runtime.TRANSFER_KINDS)}, "
                         f"got {transfers!r}")
-    tuning, runtime.XLA_CPU_TUNING = runtime.XLA_CPU_TUNING, not xla_defaults
-    moves, runtime.HOST_TRANSFERS = runtime.HOST_TRANSFERS, transfers
-    try:
-        with single_threaded_blas():
-            return _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, model,
-                          integrator, update_method, dynamics_kind, unroll, xla_defaults, impl)
-    finally:
-        runtime.XLA_CPU_TUNING, runtime.HOST_TRANSFERS = tuning, moves
+    options = RuntimeOptions(host_transfers=transfers, xla_cpu_tuning=not xla_defaults)
+    with single_threaded_blas():
+        return _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, model,
+                      integrator, update_method, dynamics_kind, unroll, options, impl)
 
 
 def _check(ensembles, horizon, control_period, forecast_dt, repeats, unroll, threads) -> None:
@@ -122,12 +119,12 @@ def _check(ensembles, horizon, control_period, forecast_dt, repeats, unroll, thr
 
 
 def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, model, integrator,
-           update_method, dynamics_kind, unroll, xla_defaults, impl) -> list[dict]:
+           update_method, dynamics_kind, unroll, options: RuntimeOptions, impl) -> list[dict]:
     vehicle = analyse(model or DEFAULT_MODEL)
     periods = max(1, int(round(horizon / control_period)))
     spec = ForecastSpec(control_period=control_period, periods=periods, max_dt=forecast_dt,
                         integrator=integrator, dynamics=dynamics_kind, unroll=unroll, impl=impl)
-    fc = jit(make_forecast(vehicle, spec))            # one trace; compiled once per E
+    fc = jit(make_forecast(vehicle, spec), options)   # one trace; compiled once per E
     accuracy = forecast_accuracy(vehicle, spec, fc)
     mj_model = forecast_model(vehicle, spec)
     nstep = spec.steps
@@ -141,7 +138,7 @@ def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, mo
     goal = np.array([1.0, 1.0, 1.0, 0, 0, np.pi / 2] + [0.0] * 6)
     rows = []
     for E in ensembles:
-        ctl = EMPC(vehicle, spec, EMPCParams(ensemble=E, update_method=update_method))
+        ctl = EMPC(vehicle, spec, EMPCParams(ensemble=E, update_method=update_method), options)
         state, key = ctl.init(), jax.random.key(0)
         U = vehicle.trim + 0.01 * np.random.default_rng(1).standard_normal((E, vehicle.nu))
         U_dev = jax.numpy.asarray(U, jax.numpy.result_type(float))
@@ -153,12 +150,13 @@ def _bench(ensembles, horizon, control_period, forecast_dt, repeats, threads, mo
             "forecast": lambda: fc(qpos, qvel, U_dev).block_until_ready(),
             "native": lambda: rollout.rollout(mj_model, datas, init, control, state=out),
         }, repeats)
-        wait, read = runtime.result_reading()
+        wait, read = result_reading(options)
         rows.append({"ensemble": E, "horizon_s": periods * control_period,
                      "forecast_dt_s": spec.dt, "steps": nstep, "integrator": integrator,
                      "impl": impl,
-                     "dynamics": dynamics_kind, "unroll": unroll, "xla_defaults": xla_defaults,
-                     "update_method": update_method, "transfers": runtime.host_transfers(),
+                     "dynamics": dynamics_kind, "unroll": unroll,
+                     "xla_defaults": not options.xla_cpu_tuning,
+                     "update_method": update_method, "transfers": options.transfers(),
                      "result_wait": wait, "result_read": read,
                      "project_s": t["cycle"],
                      "forecast_s": t["forecast"], "forecast_ratio": t["forecast"] / t["native"],

@@ -205,6 +205,7 @@ def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True
 
     from .controllers import compute_budget
     from .model import analyse
+    from .mj_warnings import captured as mujoco_warnings, keep as keep_warnings
     from .runio import write_config, write_json
     from .simulate import simulate
 
@@ -237,7 +238,8 @@ def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True
             run_dir = root / "runs" / name
             run_dir.mkdir()
             write_config(run_dir, cfg, vehicle)
-            result = simulate(cfg, on_cycle=on_cycle, vehicle=vehicle)
+            with mujoco_warnings() as warned:   # into the run folder, not MUJOCO_LOG.TXT
+                result = simulate(cfg, on_cycle=on_cycle, vehicle=vehicle)
             result.trajectory.save(run_dir / "trajectory.npz")
             m = run_quantities(result.trajectory, cfg, vehicle.trim,
                                wall_time_s=result.wall_time_s,
@@ -248,6 +250,7 @@ def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True
                                   if len(stamps) > 2 else None)
             rollouts, periods = compute_budget(cfg)
             m["rollouts_per_cycle"], m["horizon_steps"] = rollouts, periods
+            keep_warnings(warned, run_dir, m)
             write_json(run_dir / "metrics.json", _jsonable(m))
             runs.append({"scenario": cfg.scenario, "controller": cfg.controller,
                          "seed": cfg.seed, "options": cfg.controller_options,

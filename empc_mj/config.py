@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .errors import UserError
 from .model import DEFAULT_MODEL
-from .sampling import SELECTIONS, SPREAD_RULES
+from .sampling import SPREAD_RULES
 from .state import NSTATE
 
 ZERO_STATE = (0.0,) * NSTATE
@@ -23,7 +23,8 @@ class RunConfig:
     scenario: str
     model: str = str(DEFAULT_MODEL)
     controller: str = "empc"              # a name in controllers.CONTROLLERS
-    controller_options: dict = field(default_factory=dict)   # a baseline's hyper-parameters
+    controller_options: dict = field(default_factory=dict)   # the controller's options (its
+                                          # params class; EMPC's default to the keys below)
     seed: int = 0
     duration: float = 100.0               # s of simulated flight
     control_period: float = 0.25          # s, delta T: one cycle, the plant's zero-order hold
@@ -39,6 +40,7 @@ class RunConfig:
     sigma0: float = 0.01                  # prior spread per rotor (on a 0..12 command range)
     spread: str = "constant"              # spread rule, see sampling.py
     spread_floor: float = 0.5             # 'posterior' rule: floor as a fraction of sigma0
+    # EMPC's options (also settable as controller_options, which take precedence):
     selection: str = "median"             # how the plant's command is picked from U+
     perturb_goals: bool = False           # perturbed goals z_e ~ N(z, C_zz)
     svd_rtol: float = 0.0                 # truncate singular values below rtol * max
@@ -62,6 +64,8 @@ class RunConfig:
         return dataclasses.replace(self, **changes).validated()
 
     def validated(self) -> "RunConfig":
+        """Check the plain data; the controller's name and options are checked by the
+        controller's own params class when it is built (``controllers.controller_params``)."""
         def bad(msg):
             raise UserError(f"invalid configuration: {msg}")
 
@@ -82,22 +86,14 @@ class RunConfig:
             bad(f"rho must be {NSTATE} positive tolerances, got {list(self.rho)}")
         if self.cycles < 1:
             bad(f"duration {self.duration} s is shorter than one control period")
-        from .controller import MAX_CYCLE_INDEX
-        if self.cycles > MAX_CYCLE_INDEX:
-            bad(f"duration {self.duration} s is {self.cycles} control cycles; at most "
-                f"{MAX_CYCLE_INDEX} (the cycle index travels exactly in float32)")
         if len(self.initial_state) != NSTATE:
             bad(f"initial_state must have {NSTATE} entries")
         if not self.waypoints or any(len(w) != NSTATE for w in self.waypoints):
             bad(f"waypoints must be a non-empty list of {NSTATE}-vectors")
         if self.switch_mae is not None and not self.switch_mae > 0:
             bad(f"switch_mae must be positive or null, got {self.switch_mae!r}")
-        from .controllers import CONTROLLERS, check_options
-        if self.controller not in CONTROLLERS:
-            bad(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
         if not isinstance(self.controller_options, dict):
             bad("controller_options must be a JSON object")
-        check_options(self)
         from .forecast import IMPLS, INTEGRATORS
         if self.forecast_integrator not in INTEGRATORS:
             bad(f"forecast_integrator must be one of {', '.join(INTEGRATORS)}, "
@@ -110,12 +106,6 @@ class RunConfig:
             bad(f"spread must be one of {', '.join(SPREAD_RULES)}, got {self.spread!r}")
         if not 0 < self.spread_floor <= 1:
             bad(f"spread_floor must be in (0, 1], got {self.spread_floor!r}")
-        if self.selection not in SELECTIONS:
-            bad(f"selection must be one of {', '.join(SELECTIONS)}, got {self.selection!r}")
-        if self.update_method not in ("svd", "gram"):
-            bad(f"update_method must be svd or gram, got {self.update_method!r}")
-        if not 0 <= self.svd_rtol < 1:
-            bad(f"svd_rtol must be in [0, 1), got {self.svd_rtol!r}")
         if not isinstance(self.record_every, int) or self.record_every < 1:
             bad(f"record_every must be an integer >= 1, got {self.record_every!r}")
         return self

@@ -1,18 +1,28 @@
-"""Registry of controllers on the shared forecast engine: name -> builder(config, vehicle).
+"""Registry of controllers on the shared forecast engine: name -> controller class.
 
-Every controller has the same interface as ``controller.EMPC``: ``init() -> state`` and
-``step(state, qpos, qvel, goal, key) -> (ctrl, state, CycleInfo)``, one jit-compiled cycle over
-the same MJX forecast, ensemble size and horizon. The registry feeds the CLI and the tests.
+Every controller has the interface of ``controller_base.SamplingController``: ``init() ->
+state`` and ``step(state, qpos, qvel, goal, key, index) -> (ctrl, state, CycleInfo)``, one
+jit-compiled cycle over the same MJX forecast, ensemble size and horizon. Its options come from
+``RunConfig.controller_options``, checked by its own params class (``params_type``); EMPC's also
+default to the config's top-level keys of the same names. The registry feeds the CLI and the
+tests.
 """
 
 from __future__ import annotations
 
 from .baselines import CEM, MPPI, PredictiveSampling
-from .baselines import cem as _cem, mppi as _mppi, ps as _ps
-from .controller import EMPC, EMPCParams
+from .controller import EMPC
+from .cycle_call import MAX_CYCLE_INDEX
 from .errors import UserError
 from .forecast import ForecastSpec
-from .sampling import SpreadRule
+from .runtime import DEFAULT_OPTIONS, RuntimeOptions
+
+CONTROLLERS = {
+    "empc": EMPC,
+    "mppi": MPPI,                 # baselines/mppi.py: exponentially weighted mean
+    "ps": PredictiveSampling,     # baselines/ps.py: predictive sampling, the best member
+    "cem": CEM,                   # baselines/cem.py: cross-entropy method, E split over iterations
+}
 
 
 def forecast_spec(config) -> ForecastSpec:
@@ -21,48 +31,22 @@ def forecast_spec(config) -> ForecastSpec:
                         impl=config.forecast_impl)
 
 
-def build_empc(config, vehicle) -> EMPC:
-    check_options(config)
-    params = EMPCParams(ensemble=config.ensemble, rho=tuple(config.rho),
-                        spread=SpreadRule(config.spread, config.sigma0, config.spread_floor),
-                        selection=config.selection, perturb_goals=config.perturb_goals,
-                        svd_rtol=config.svd_rtol, update_method=config.update_method)
-    return EMPC(vehicle, forecast_spec(config), params)
-
-
-def build_mppi(config, vehicle) -> MPPI:
-    return MPPI(vehicle, forecast_spec(config), _mppi.params_from_config(config))
-
-
-def build_ps(config, vehicle) -> PredictiveSampling:
-    return PredictiveSampling(vehicle, forecast_spec(config), _ps.params_from_config(config))
-
-
-def build_cem(config, vehicle) -> CEM:
-    return CEM(vehicle, forecast_spec(config), _cem.params_from_config(config))
-
-
-CONTROLLERS = {
-    "empc": build_empc,
-    "mppi": build_mppi,      # baselines/mppi.py: exponentially weighted mean
-    "ps": build_ps,          # baselines/ps.py: predictive sampling, the best member
-    "cem": build_cem,        # baselines/cem.py: cross-entropy method, E split over iterations
-}
-
-_OPTION_PARSERS = {"mppi": _mppi.params_from_config, "ps": _ps.params_from_config,
-                   "cem": _cem.params_from_config}
+def controller_params(config):
+    """The params of ``config``'s controller (built and checked without compiling anything);
+    a bad controller name or option is one ``UserError`` line."""
+    if config.controller not in CONTROLLERS:
+        raise UserError(f"invalid configuration: controller must be one of "
+                        f"{', '.join(CONTROLLERS)}, got {config.controller!r}")
+    if config.cycles > MAX_CYCLE_INDEX:
+        raise UserError(f"invalid configuration: duration {config.duration} s is "
+                        f"{config.cycles} control cycles; at most {MAX_CYCLE_INDEX} (the cycle "
+                        "index travels exactly in float32)")
+    return CONTROLLERS[config.controller].params_type.from_config(config)
 
 
 def check_options(config) -> None:
-    """Raise ``UserError`` now if ``config.controller_options`` do not fit its controller
-    (without building or compiling anything)."""
-    if config.controller == "empc":
-        if config.controller_options:
-            raise UserError("invalid configuration: empc takes no controller_options (its "
-                            "settings are config keys), got "
-                            f"{', '.join(sorted(config.controller_options))}")
-        return
-    _OPTION_PARSERS[config.controller](config)
+    """Raise ``UserError`` now if ``config``'s controller or its options are bad."""
+    controller_params(config)
 
 
 def compute_budget(config) -> tuple[int, int]:
@@ -71,5 +55,6 @@ def compute_budget(config) -> tuple[int, int]:
     return config.ensemble, config.horizon_steps
 
 
-def build_controller(config, vehicle):
-    return CONTROLLERS[config.controller](config, vehicle)
+def build_controller(config, vehicle, options: RuntimeOptions = DEFAULT_OPTIONS):
+    params = controller_params(config)
+    return CONTROLLERS[config.controller](vehicle, forecast_spec(config), params, options)

@@ -17,6 +17,7 @@ from .config import RunConfig
 from .controllers import build_controller
 from .forecast import mjx_overrides
 from .metrics import compute_metrics
+from .mj_warnings import captured as mujoco_warnings, keep as keep_warnings
 from .model import analyse
 from .runio import new_run_dir, write_config, write_json
 from .simulate import RunResult, simulate
@@ -59,7 +60,8 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
         bar.update(1)
 
     try:
-        result = simulate(config, on_cycle=on_cycle, vehicle=vehicle, controller=controller)
+        with mujoco_warnings() as warned:   # into the run folder, not MUJOCO_LOG.TXT
+            result = simulate(config, on_cycle=on_cycle, vehicle=vehicle, controller=controller)
     finally:
         bar.close()
         if recorder is not None:
@@ -70,6 +72,7 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
                               waypoints_reached=result.waypoints_reached, trim=vehicle.trim)
     metrics["status"] = result.status
     metrics["compile_time_s"] = result.compile_time_s
+    keep_warnings(warned, run_dir, metrics)
     write_json(run_dir / "metrics.json", metrics)
     if config.figures and len(result.trajectory.t):
         draw_figures(result.trajectory, config, vehicle, run_dir / "figures")

@@ -1,30 +1,23 @@
-"""How the package's compiled code runs: XLA options for everything that runs the forecast
-(``jit``), where the members run (``member_mesh``) and the process-wide settings the command
-line applies at its edge (the host's cores as CPU devices, the persistent compilation cache,
-single-threaded BLAS)."""
+"""How the package's compiled code runs: the run settings a controller is built with
+(``RuntimeOptions``: XLA's CPU options, how the cycle's input and result travel), XLA options
+for everything that runs the forecast (``jit``), where the members run (``member_mesh``) and the
+process-wide settings the command line applies at its edge (the host's cores as CPU devices, the
+persistent compilation cache, single-threaded BLAS). The cycle's call itself is
+``cycle_call``."""
 
 from __future__ import annotations
 
-import ctypes
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh
 from threadpoolctl import threadpool_limits
 
 from .errors import UserError
-
-XLA_CPU_TUNING = True   # False: XLA's default CPU options (``empc-mj bench --xla-defaults``)
-TRANSFER_KINDS = ("auto", "pageable", "pinned")
-HOST_TRANSFERS = "auto"   # the cycle's input and result: one of TRANSFER_KINDS (``pinned_host``)
-PINNED_READS = ("asarray", "buffer")
-PINNED_READ = "buffer"    # how a result in pinned host memory comes to NumPy (``read_host``)
-RESULT_WAITS = ("block", "poll")
-RESULT_WAIT = "poll"      # how the host waits for a result off the CPU backend (``read_host``)
-
 
 # Fewer members a device and the split costs more than it saves: on 2 cores the forecast took
 # 3.4 ms split against 3.1 ms on one device at E = 64, and 2.7 against 5.0 ms at E = 96.
@@ -69,10 +62,10 @@ def member_mesh(ensemble: int):
     n = len(jax.devices())
     if jax.default_backend() != "cpu" or n == 1 or ensemble < n * MIN_MEMBERS_PER_DEVICE:
         return None
-    return _all_devices()
+    return all_devices()
 
 
-def _all_devices() -> Mesh:
+def all_devices() -> Mesh:
     """One mesh axis, "members", over every device of the default backend."""
     return Mesh(np.array(jax.devices()), ("members",))
 
@@ -95,29 +88,52 @@ def single_threaded_blas():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def cpu_compiler_options() -> dict:
-    """XLA options for the forecast's compiled functions on the CPU backend, {} elsewhere.
+TRANSFER_KINDS = ("auto", "pageable", "pinned")
+RESULT_WAITS = ("block", "poll")
+PINNED_READS = ("asarray", "buffer")
 
-    MJX's batched kernels are thousands of tiny (6 x 6) products and reductions. On XLA's CPU
-    backend two defaults hurt them: the YNNPACK fusions (a reduction over 6 numbers per member
-    took 0.8 ms at E = 1024) and multi-threaded Eigen for small batched matrix products (0.5 ms
-    for one 6 x 6 product per member, 20 us single-threaded). Turning both off changes results
-    only at round-off (the same operations in other kernels) and halves ``mjx.forward`` there
-    (BENCHMARKS.md).
+
+@dataclass(frozen=True)
+class RuntimeOptions:
+    """How a controller's compiled cycle runs, as a value: part of its compile cache key, so
+    that two settings never share a compiled cycle. The defaults are the fastest measured
+    (BENCHMARKS.md); none changes a result beyond the CPU tuning's round-off.
+
+    * ``host_transfers``: the cycle's input and result through pinned host memory or as a NumPy
+      argument and a plain device array; "auto" is pinned on an accelerator (``transfers``).
+    * ``result_wait``: off the CPU backend, "poll" for the result or "block" in the runtime's
+      wait (``cycle_call.read_host``).
+    * ``pinned_read``: a pinned result copied from its "buffer" or through ``np.asarray``.
+    * ``xla_cpu_tuning``: the forecast's tuned XLA CPU options, or XLA's defaults (False:
+      ``empc-mj bench --xla-defaults``; ``cpu_compiler_options``).
     """
-    if jax.default_backend() != "cpu" or not XLA_CPU_TUNING:
-        return {}
-    return {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_multi_thread_eigen": False}
+
+    host_transfers: str = "auto"
+    result_wait: str = "poll"
+    pinned_read: str = "buffer"
+    xla_cpu_tuning: bool = True
+
+    def __post_init__(self):
+        for name, allowed in (("host_transfers", TRANSFER_KINDS), ("result_wait", RESULT_WAITS),
+                              ("pinned_read", PINNED_READS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"RuntimeOptions.{name} must be one of {allowed}, "
+                                 f"got {getattr(self, name)!r}")
+
+    def transfers(self) -> str:
+        """``host_transfers`` resolved: "auto" is "pinned" on an accelerator, "pageable" on the
+        CPU and under XLA's VMM allocator (``vmm_allocator``)."""
+        if self.host_transfers == "auto":
+            return "pageable" if jax.default_backend() == "cpu" or vmm_allocator() else "pinned"
+        return self.host_transfers
+
+    def cache_key(self) -> tuple:
+        """What these options add to a compiled cycle's identity, resolved on this backend."""
+        return (tuple(sorted(cpu_compiler_options(self).items())), self.transfers(),
+                self.result_wait, self.pinned_read, len(jax.devices()))
 
 
-def host_transfers() -> str:
-    """``HOST_TRANSFERS`` resolved: "auto" is "pinned" on an accelerator, "pageable" on the CPU
-    and under XLA's VMM allocator (``vmm_allocator``)."""
-    if HOST_TRANSFERS not in TRANSFER_KINDS:
-        raise ValueError(f"HOST_TRANSFERS must be one of {TRANSFER_KINDS}, got {HOST_TRANSFERS!r}")
-    if HOST_TRANSFERS == "auto":
-        return "pageable" if jax.default_backend() == "cpu" or vmm_allocator() else "pinned"
-    return HOST_TRANSFERS
+DEFAULT_OPTIONS = RuntimeOptions()
 
 
 def vmm_allocator(environ=os.environ) -> bool:
@@ -129,95 +145,22 @@ def vmm_allocator(environ=os.environ) -> bool:
             or "xla_gpu_command_buffer_update_mode" in environ.get("XLA_FLAGS", ""))
 
 
-def pinned_host():
-    """Where the control cycle's result goes: the default device's pinned (page-locked) host
-    memory when ``host_transfers()`` is "pinned", else None (a device array that NumPy copies
-    back through the runtime's staging buffers).
+def cpu_compiler_options(options: RuntimeOptions = DEFAULT_OPTIONS) -> dict:
+    """XLA options for the forecast's compiled functions on the CPU backend, {} elsewhere or
+    with ``options.xla_cpu_tuning`` off.
 
-    On an H100 host a small result written to pinned memory by the program itself came back
-    ~0.12 ms sooner than through the staging copy, and the whole cycle at E = 16384 0.4 ms
-    sooner (BENCHMARKS.md); on the CPU it costs a few microseconds more. The input comes in
-    through pinned memory as well, in one reused array (``PinnedSlot``, 0.08 ms off the compiled
-    call on an H100): a fresh pinned array a call took longer than the transfer saved.
+    MJX's batched kernels are thousands of tiny (6 x 6) products and reductions. On XLA's CPU
+    backend two defaults hurt them: the YNNPACK fusions (a reduction over 6 numbers per member
+    took 0.8 ms at E = 1024) and multi-threaded Eigen for small batched matrix products (0.5 ms
+    for one 6 x 6 product per member, 20 us single-threaded). Turning both off changes results
+    only at round-off (the same operations in other kernels) and halves ``mjx.forward`` there
+    (BENCHMARKS.md).
     """
-    if host_transfers() == "pageable":
-        return None
-    if jax.default_backend() == "cpu" and len(jax.devices()) > 1:   # the cycle spans them all
-        return NamedSharding(_all_devices(), PartitionSpec(), memory_kind="pinned_host")
-    return jax.sharding.SingleDeviceSharding(jax.devices()[0], memory_kind="pinned_host")
+    if jax.default_backend() != "cpu" or not options.xla_cpu_tuning:
+        return {}
+    return {"xla_cpu_experimental_ynn_fusion_type": "", "xla_cpu_multi_thread_eigen": False}
 
 
-class PinnedSlot:
-    """A reusable input vector in pinned host memory (``pinned_host()``), rewritten in place.
-
-    On a GPU a NumPy argument costs each call a staging copy, a host-to-device transfer of its
-    own and an event the program waits on before its first kernel; a program that takes its
-    input in pinned memory copies it in itself, as its first operation. Allocating a pinned
-    array each call costs more than it saves (``pinned_host``), so one array is made once and
-    its bytes are overwritten before each call. That is safe only while no call that reads
-    it is still running: the caller writes the next input after the last call's result has
-    been read (``controller.jit_cycle`` holds a lock from the write to that read). JAX never
-    reads the array itself, so it does not notice the change.
-    """
-
-    def __init__(self, size: int, dtype, sharding):
-        # ready before the first write: the zeros' own copy must not land after it
-        self.array = jax.device_put(np.zeros(size, dtype), sharding).block_until_ready()
-        self.nbytes = size * np.dtype(dtype).itemsize
-        # one buffer per device the sharding spans (replicated), each written alike
-        self._pointers = [s.data.unsafe_buffer_pointer() for s in self.array.addressable_shards]
-
-    def write(self, values: np.ndarray) -> jax.Array:
-        """Overwrite the slot with ``values`` (same size and dtype); returns the slot's array."""
-        values = np.ascontiguousarray(values, self.array.dtype)
-        if values.nbytes != self.nbytes:
-            raise ValueError(f"slot holds {self.nbytes} bytes, got {values.nbytes}")
-        for pointer in self._pointers:
-            ctypes.memmove(pointer, values.ctypes.data, self.nbytes)
-        return self.array
-
-
-def result_reading() -> tuple[str, str]:
-    """(how the host waits, how it reads) for the cycle's result as ``read_host`` applies them
-    here: the CPU backend always "block"s, and only a pinned result is read from its buffer
-    (for benchmark rows: the settings alone would claim a poll the CPU never runs)."""
-    wait = "block" if jax.default_backend() == "cpu" else RESULT_WAIT
-    return wait, PINNED_READ if host_transfers() == "pinned" else "asarray"
-
-
-def read_host(array) -> np.ndarray:
-    """A compiled call's result as NumPy.
-
-    ``RESULT_WAIT = "poll"`` (default): off the CPU backend the host polls until the result is
-    ready rather than sleeping in the runtime's wait (a woken thread on a virtual machine may
-    take long to run again, and runs on cold caches); on the CPU backend, which computes in the
-    caller's threads, it waits as "block". ``PINNED_READ = "buffer"`` (default): a result in
-    pinned host memory is copied straight from its buffer once ready, where ``np.asarray``
-    takes the runtime's device-to-host path although the bytes are in host memory already.
-
-    H100, E = 1024 (16384), the closed loop's call, interleaved in one process: 790 (1644) us
-    with "block" and "asarray", 820 (1396) with "poll" and "asarray", **700 (1329)** with both
-    defaults; "block" with "buffer" took 1501 (2846) us, ``block_until_ready`` on a pinned
-    result being far slower than the wait inside ``np.asarray`` (BENCHMARKS.md)."""
-    if PINNED_READ not in PINNED_READS or RESULT_WAIT not in RESULT_WAITS:
-        raise ValueError(f"PINNED_READ must be one of {PINNED_READS} and RESULT_WAIT one of "
-                         f"{RESULT_WAITS}, got {PINNED_READ!r} and {RESULT_WAIT!r}")
-    if RESULT_WAIT == "poll" and jax.default_backend() != "cpu":   # the CPU computes in it
-        while not array.is_ready():
-            pass
-    if PINNED_READ == "asarray" or array.sharding.memory_kind != "pinned_host":
-        return np.asarray(array)
-    array.block_until_ready()
-    data = array.addressable_shards[0].data if len(array.sharding.device_set) > 1 else array
-    raw = (ctypes.c_char * data.nbytes).from_address(data.unsafe_buffer_pointer())
-    return np.frombuffer(raw, data.dtype).reshape(data.shape).copy()
-
-
-def jit_key() -> tuple:
-    """What ``jit`` adds to a compiled function's identity (for caches of compiled cycles)."""
-    return tuple(sorted(cpu_compiler_options().items())) + (host_transfers(), len(jax.devices()))
-
-
-def jit(fn: Callable, **kwargs) -> Callable:
+def jit(fn: Callable, options: RuntimeOptions = DEFAULT_OPTIONS, **kwargs) -> Callable:
     """``jax.jit`` with ``cpu_compiler_options``: for everything that runs the forecast."""
-    return jax.jit(fn, compiler_options=cpu_compiler_options() or None, **kwargs)
+    return jax.jit(fn, compiler_options=cpu_compiler_options(options) or None, **kwargs)

@@ -13,7 +13,7 @@ Times, in turn within each repeat (medians, microseconds):
   read on the host (``step`` without the packing and unpacking in Python), and again with the
   last result held until the next call;
 * ``compiled, vector already in ... memory``: the same with the input already where the program
-  reads it (on a GPU the pinned host memory it copies in from, ``runtime.PinnedSlot``; on the
+  reads it (on a GPU the pinned host memory it copies in from, ``cycle_call.PinnedSlot``; on the
   CPU the device): no writing or transfer of the input on the host;
 * ``compiled, N calls in flight``: N calls on that input already in place issued before the last
   is waited for, per call: the device's time for one cycle where it exceeds the host's dispatch
@@ -28,7 +28,7 @@ Times, in turn within each repeat (medians, microseconds):
   when ``info.weakest_singular`` is read), right after a call.
 
 Rows ``step, RESULT_WAIT ..., PINNED_READ ...`` time the closed loop's call under the other
-settings of ``runtime.read_host`` (how the host waits for the result and reads it), each checked
+settings of ``cycle_call.read_host`` (how the host waits for the result and reads it), each checked
 to give the same command.
 
 ``--hlo FILE`` writes the compiled cycle's optimised HLO (its fusions are the device's kernels).
@@ -37,6 +37,7 @@ to give the same command.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import itertools
 import statistics
@@ -84,17 +85,19 @@ def main(argv=None) -> int:
     p.add_argument("--hlo", metavar="FILE", help="write the compiled cycle's optimised HLO here")
     a = p.parse_args(argv)
     runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
-    runtime.HOST_TRANSFERS = a.transfers
+    runtime.enable_compilation_cache()   # the other read settings' cycles load the same program
+    options = runtime.RuntimeOptions(host_transfers=a.transfers)
     vehicle = analyse(DEFAULT_MODEL)
     spec = ForecastSpec(0.25, 4, a.forecast_dt, integrator=a.integrator)
-    ctl = EMPC(vehicle, spec, EMPCParams(ensemble=a.ensemble, update_method=a.update_method))
+    params = EMPCParams(ensemble=a.ensemble, update_method=a.update_method)
+    ctl = EMPC(vehicle, spec, params, options)
     state, key = ctl.init(), jax.random.key(0)
     qpos, qvel = state_to_free_joint(np.r_[0, 0, 1, 0.1, -0.1, 0.3, np.zeros(6)])
     goal = np.r_[1.0, 1.0, 1.0, np.zeros(9)]
     fn, u, finish = ctl._cycle.prepare(state, qpos, qvel, goal, key)
     result = fn(u)
     jax.block_until_ready(result)
-    # On a GPU the call feeds the program through a reused pinned array (runtime.PinnedSlot)
+    # On a GPU the call feeds the program through a reused pinned array (cycle_call.PinnedSlot)
     program, slot = getattr(fn, "program", fn), getattr(fn, "slot", None)
     feed = slot.write if slot is not None else (lambda v: v)    # noqa: E731
     compiled = program.lower(u).compile()
@@ -147,22 +150,19 @@ def main(argv=None) -> int:
         "finish (Python: unpack)": lambda: finish(result),
     }
 
-    def step_with(wait, reader):           # the closed loop's call under other read settings
-        saved = runtime.RESULT_WAIT, runtime.PINNED_READ
-        runtime.RESULT_WAIT, runtime.PINNED_READ = wait, reader
-        try:
-            return jax.block_until_ready(ctl.step(state, qpos, qvel, goal, key))
-        finally:
-            runtime.RESULT_WAIT, runtime.PINNED_READ = saved
+    def step_with(other):                  # the closed loop's call under other read settings
+        return jax.block_until_ready(other.step(state, qpos, qvel, goal, key))
 
     for wait, reader in itertools.product(runtime.RESULT_WAITS, runtime.PINNED_READS):
-        if (wait, reader) != (runtime.RESULT_WAIT, runtime.PINNED_READ) and (
+        if (wait, reader) != (options.result_wait, options.pinned_read) and (
                 reader == "asarray" or compiled.output_shardings[0].memory_kind == "pinned_host"):
-            ctrl = step_with(wait, reader)[0]
+            other = EMPC(vehicle, spec, params, dataclasses.replace(
+                options, result_wait=wait, pinned_read=reader))
+            ctrl = step_with(other)[0]
             print(f"step with RESULT_WAIT {wait}, PINNED_READ {reader} gives the same command: "
                   f"{np.array_equal(ctrl, ctl.step(state, qpos, qvel, goal, key)[0])}")
             rows[f"step, RESULT_WAIT {wait}, PINNED_READ {reader}"] = \
-                functools.partial(step_with, wait, reader)
+                functools.partial(step_with, other)
 
     tails = {"finish, right after a call": after_a_call(lambda: finish(result)),
              "eigenvalue solve alone, right after a call":
@@ -182,7 +182,7 @@ def main(argv=None) -> int:
                 times[name].append(fn_())
     print(f"machine: {machine()}")
     print(f"E = {a.ensemble}, {a.integrator} at {spec.dt:g} s ({spec.steps} steps), "
-          f"{a.update_method} update, {runtime.host_transfers()} input and result transfer, "
+          f"{a.update_method} update, {options.transfers()} input and result transfer, "
           f"{a.repeats} repeats")
     for name, t in times.items():
         print(f"{1e6 * statistics.median(t):9.1f} us  {name}")

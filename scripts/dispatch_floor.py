@@ -1,8 +1,8 @@
 """The floor under any EMPC cycle on this device: one jit call's round trip, as the closed loop
 makes it (a small host array in, a small array back), for a trivial computation, the same
 through pinned host memory (the input put there first, or the result written there by the
-program, as ``runtime.pinned_host`` does on a GPU), and for the cycle's own signature (state
-pytree, input vector, key) with no work in it: as ``controller.jit_cycle`` calls it now (four
+program, as ``cycle_call.pinned_host`` does on a GPU), and for the cycle's own signature (state
+pytree, input vector, key) with no work in it: as ``cycle_call.jit_cycle`` calls it now (four
 buffers in, five out, the result pinned) and packed to one uint32 vector in (floats, state and
 key data bit-cast into it) and one or two arrays out, which says what each buffer costs.
 

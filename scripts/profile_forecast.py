@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     p.add_argument("--cycle", action="store_true", help="trace the whole EMPC cycle")
     p.add_argument("--update-method", choices=["svd", "gram"], default="svd")
     p.add_argument("--transfers", choices=runtime.TRANSFER_KINDS, default="auto",
-                   help="the cycle's result transfer (runtime.HOST_TRANSFERS)")
+                   help="the cycle's result transfer (RuntimeOptions.host_transfers)")
     p.add_argument("--calls", type=int, default=5, help="calls traced")
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--out", help="prefix for PREFIX.txt and PREFIX.hlo")
@@ -64,8 +64,8 @@ def main(argv=None) -> int:
         (a.ensemble, vehicle.nu)), jax.numpy.result_type(float))
     run = lambda: fc(qpos, qvel, U).block_until_ready()   # noqa: E731
     if a.cycle:
-        runtime.HOST_TRANSFERS = a.transfers
-        ctl = EMPC(vehicle, spec, EMPCParams(ensemble=a.ensemble, update_method=a.update_method))
+        ctl = EMPC(vehicle, spec, EMPCParams(ensemble=a.ensemble, update_method=a.update_method),
+                   runtime.RuntimeOptions(host_transfers=a.transfers))
         state, key, goal = ctl.init(), jax.random.key(0), np.r_[1.0, 1.0, 1.0, np.zeros(9)]
         run = lambda: jax.block_until_ready(ctl.step(state, qpos, qvel, goal, key))  # noqa: E731
     with single_threaded_blas():

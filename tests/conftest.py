@@ -1,12 +1,28 @@
-"""Shared, session-scoped fixtures: the vehicle and the compiled MJX forecast are built once."""
+"""Shared, session-scoped fixtures: the vehicle and the compiled MJX forecast are built once.
+
+Before anything imports JAX: the CPU device count is fixed at two, so that every machine runs
+the same code path (the members-split forecast, ``runtime.member_mesh``); and the persistent
+compilation cache the command line enables goes to a temporary folder of this session (shared
+with the subprocesses the tests start), never to the user's home.
+"""
 
 from __future__ import annotations
 
-from empc_mj import runtime
+import atexit
+import os
+import shutil
+import tempfile
 
-# As the command line does, before JAX's first computation: the cores as CPU devices, at least
-# two so that every machine runs the members-split forecast (runtime.member_mesh).
-runtime.use_cpu_cores(max(2, runtime.usable_cores()))
+CPU_DEVICES = 2
+os.environ["EMPC_MJ_CPU_DEVICES"] = str(CPU_DEVICES)        # inherited by subprocesses too
+_CACHE_DIR = tempfile.mkdtemp(prefix="empc-mj-test-jax-cache-")
+os.environ["EMPC_MJ_CACHE_DIR"] = _CACHE_DIR
+atexit.register(shutil.rmtree, _CACHE_DIR, ignore_errors=True)
+
+from empc_mj import runtime  # noqa: E402
+
+# As the command line does, before JAX's first computation: the cores as CPU devices.
+runtime.use_cpu_cores()
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -15,6 +31,8 @@ import pytest  # noqa: E402
 from empc_mj.forecast import ForecastSpec, make_forecast  # noqa: E402
 from empc_mj.model import DEFAULT_MODEL, analyse  # noqa: E402
 from empc_mj.runtime import jit  # noqa: E402
+
+assert len(jax.devices("cpu")) == CPU_DEVICES, "JAX started before conftest fixed its devices"
 
 
 @pytest.fixture(scope="session")

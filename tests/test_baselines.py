@@ -75,7 +75,10 @@ def test_cycle_info_is_filled(climb_run):
 
 def test_mppi_weights_tend_to_argmin():
     """lambda -> 0: the MPPI weights are one-hot on argmin J, the weighted command is the best
-    member, exactly predictive sampling's choice; lambda -> inf: the plain mean."""
+    member, exactly predictive sampling's choice; lambda -> inf: the plain mean.
+
+    Exactly: at lambda = 1e-30 every exp(-(J - min J) / lambda) but the best's underflows to
+    0 and the best's is exp(0) = 1, so w @ U sums 1 * u_best and zeros, with no rounding."""
     rng = np.random.default_rng(0)
     U = jnp.asarray(4.9 + 0.1 * rng.standard_normal((50, 4)), jnp.float32)
     J = jnp.asarray(rng.uniform(1e2, 1e6, 50), jnp.float32)
@@ -86,19 +89,29 @@ def test_mppi_weights_tend_to_argmin():
         np.testing.assert_array_equal(np.asarray(u), np.asarray(best_member(U, J)))
         np.testing.assert_array_equal(np.asarray(std), 0.0)
     w = mppi_weights(J, temperature=1e30)
+    # every weight exp(-1e-24) = 1, normalised to 1/50: both sides are float32 sums of 50 terms,
+    # ~log2(50) = 6 roundings of eps/2 (6e-8) each: 4e-7 relative apart at most
     np.testing.assert_allclose(np.asarray(weighted_command(U, w)[0]), np.asarray(U.mean(0)),
                                rtol=1e-6)
     # non-finite costs never get weight; relative temperature is scale-free
     Jn = J.at[3].set(jnp.inf).at[7].set(jnp.nan)
     w = mppi_weights(Jn, relative_temperature=0.1)
     assert float(w[3]) == 0.0 and float(w[7]) == 0.0 and abs(float(w.sum()) - 1) < 1e-6
+    # The exponent x = (J - min J) / (0.01 range) is <= 100, computed to a few eps (3e-7)
+    # relative on either scale: weight exp(-x) is then x * 3e-7 relative apart, within 1e-5 up to
+    # x = 33, and beyond that below exp(-33) = 5e-15, inside atol.
     np.testing.assert_allclose(np.asarray(mppi_weights(1e3 * J)), np.asarray(mppi_weights(J)),
                                rtol=1e-5, atol=1e-7)
 
 
 def test_mppi_at_zero_temperature_is_predictive_sampling(vehicle):
     """Whole cycle: MPPI with the nominal among its members and lambda = 1e-30 applies the same
-    command as predictive sampling from the same key (same draw, same forecast, same J)."""
+    command as predictive sampling from the same key (same draw, same forecast, same J).
+
+    Two compilations of different cycles: XLA may order the draw's 4 x 4 product or the
+    forecast's sums differently, an ulp of the ~4.9 N commands (4.8e-7 N) apart, so within
+    1e-6 N (2 ulps) rather than bit for bit; the positions, near 0 m after a 1 s forecast, move
+    far less than 1e-6 m from such a command difference."""
     goal = np.asarray(default_config("climb").waypoints[0])
     opts = {"temperature": 1e-30, "include_nominal": True, "noise_scale": 30.0}
     mppi = build_controller(climb("mppi", opts), vehicle)
@@ -162,7 +175,9 @@ def test_registry_and_budget():
     ("cem", {"iterations": 2.5}, "cem.iterations must be an integer >= 1"),
     ("cem", {"elite_fraction": 1.5}, "cem.elite_fraction must be a number in (0, 1]"),
     ("cem", {"iterations": 40}, "leaves fewer than 2 of the 64 members"),
-    ("empc", {"temperature": 1.0}, "empc takes no controller_options"),
+    ("empc", {"temperature": 1.0}, "unknown controller_options for empc: temperature"),
+    ("empc", {"selection": "mode"}, "empc.selection must be one of median, mean"),
+    ("empc", {"svd_rtol": 1.0}, "empc.svd_rtol must be in [0, 1)"),
 ])
 def test_bad_options(controller, options, needle):
     with pytest.raises(UserError, match=None) as exc:
@@ -186,7 +201,6 @@ def test_compiled_once_per_configuration(vehicle):
     a = build_controller(cfg, vehicle)
     b = build_controller(cfg.replace(seed=5), vehicle)
     assert a._cycle is b._cycle
-    before = common.TRACE_COUNT.get("ps", 0)
     qpos, qvel = np.zeros(vehicle.model.nq), np.zeros(vehicle.model.nv)
     qpos[vehicle.qpos_adr + 3] = 1.0
     goal = np.asarray(cfg.waypoints[0])
@@ -194,4 +208,4 @@ def test_compiled_once_per_configuration(vehicle):
     for k in range(3):
         _, s, _ = a.step(s, qpos, qvel, goal, jax.random.key(k))
     _, _, _ = b.step(b.init(), qpos, qvel, goal, jax.random.key(9))
-    assert common.TRACE_COUNT.get("ps", 0) - before <= 1
+    assert [fn._cache_size() for fn in a.compiled()] == [1]      # JAX's own cache: one compile

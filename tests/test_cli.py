@@ -38,16 +38,22 @@ def test_run_folder_contents(short_run):
                 "ensemble", "horizon_s", "control_period_s"):
         assert key in m, key
     assert m["cycles"] == 12 and m["ensemble"] == 16 and m["horizon_s"] == 1.0
+    assert m["mujoco_warnings"] == 0 and not (short_run / "mujoco_warnings.txt").exists()
     cfg = json.loads((short_run / "config.json").read_text())
     assert cfg["scenario"] == "climb" and cfg["ensemble"] == 16 and cfg["seed"] == 0
 
 
 def test_same_seed_same_trajectory(short_run, tmp_path):
+    """The same command again, and config.json re-run in a fresh process (the installed entry
+    point, nothing shared with this one but the persistent compilation cache), fly the same
+    trajectory bit for bit; another seed does not."""
     again = tmp_path / "again"
     assert main(["run", "climb", *SHORT, "--out", str(again), "--no-record", "--no-figures"]) == 0
     from_config = tmp_path / "from-config"
-    assert main(["run", "--config", str(short_run / "config.json"), "--out", str(from_config),
-                 "-q", "--no-record", "--no-figures"]) == 0
+    proc = subprocess.run([sys.executable, "-m", "empc_mj.cli", "run", "--config",
+                           str(short_run / "config.json"), "--out", str(from_config), "-q",
+                           "--no-record", "--no-figures"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
     other_seed = tmp_path / "other-seed"
     assert main(["run", "climb", *SHORT, "--seed", "1", "--out", str(other_seed),
                  "--no-record", "--no-figures"]) == 0
@@ -59,6 +65,60 @@ def test_same_seed_same_trajectory(short_run, tmp_path):
                     np.testing.assert_array_equal(a[k], b[k], err_msg=k)
         with np.load(other_seed / "trajectory.npz") as c:
             assert not np.array_equal(a["ctrl"], c["ctrl"])
+
+
+def test_mujoco_warnings_go_into_the_run_folder(short_run, tmp_path, monkeypatch):
+    """A plant MuJoCo warns about (a position past its limit of 1e10 m: it resets the data)
+    leaves its warning in the run folder and counts it in metrics.json; nothing is written to
+    MUJOCO_LOG.TXT in the working directory. (E = 16 as ``short_run``: no new compile.)"""
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "warned"
+    assert main(["run", "climb", "--duration", "0.5", "--ensemble", "16", "-q", "--no-record",
+                 "--no-figures", "--set", "initial_state=[0,0,1e11,0,0,0,0,0,0,0,0,0]",
+                 "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["mujoco_warnings"] == 1
+    assert "Nan, Inf or huge value in QPOS" in (out / "mujoco_warnings.txt").read_text()
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+def test_empc_options_have_one_route():
+    """EMPC's options are ``controller_options`` as every controller's; the config's top-level
+    keys of the same names stay their defaults (existing configs run as before): the same
+    params either way, hence the same compiled cycle (params are its cache key). A bad value
+    is one line naming where it was set."""
+    from empc_mj.controller import EMPCParams
+    from empc_mj.controllers import controller_params
+    from empc_mj.errors import UserError
+    from empc_mj.scenarios import default_config
+    cfg = default_config("climb")
+    assert controller_params(cfg) == EMPCParams(ensemble=cfg.ensemble, rho=cfg.rho)
+    top = controller_params(cfg.replace(selection="mean", update_method="gram"))
+    opts = controller_params(cfg.replace(controller_options={"selection": "mean",
+                                                             "update_method": "gram"}))
+    assert top == opts and (opts.selection, opts.update_method) == ("mean", "gram")
+    both = cfg.replace(selection="mean", controller_options={"selection": "median"})
+    assert controller_params(both).selection == "median"           # the option wins
+    with pytest.raises(UserError, match=r"configuration: selection must be one of median, mean"):
+        controller_params(cfg.replace(selection="mode"))
+    with pytest.raises(UserError, match=r"controller_options empc.update_method must be one of"):
+        controller_params(cfg.replace(controller_options={"update_method": "qr"}))
+    with pytest.raises(UserError, match="controller must be one of empc, mppi, ps, cem"):
+        controller_params(cfg.replace(controller="lqr"))
+
+
+def test_config_validation_imports_no_controller():
+    """``RunConfig`` is plain data: loading and validating one (in a fresh process) imports no
+    controller module; the controller checks its own options when it is built."""
+    code = ("import sys; from empc_mj.config import RunConfig; from empc_mj.scenarios import "
+            "default_config; RunConfig.from_dict(default_config('climb').to_dict()); "
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith('empc_mj'))))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    loaded = set(proc.stdout.split())
+    assert "empc_mj.config" in loaded
+    assert not loaded & {"empc_mj.controller", "empc_mj.controllers", "empc_mj.controller_base",
+                         "empc_mj.cycle_call", "empc_mj.baselines"}, loaded
 
 
 def test_figures_command_redraws_a_run(short_run, tmp_path, capsys):
@@ -102,8 +162,7 @@ def test_bench_prints_rows_beside_native_mujoco(capsys):
         assert r["ratio"] == pytest.approx(r["project_s"] / r["native_s"])
         assert r["forecast_ratio"] == pytest.approx(r["forecast_s"] / r["native_s"])
         assert 0 < r["horizon_pos_err_m"] <= r["horizon_state_err"] < 1e-4
-    assert runtime.XLA_CPU_TUNING and runtime.cpu_compiler_options()
-    assert runtime.HOST_TRANSFERS == "auto"
+    assert runtime.cpu_compiler_options()        # the tuned options stay the default
     import jax
     assert all(r["devices"] == len(jax.devices()) >= 2 for r in rows)   # the cores (conftest)
 

@@ -5,16 +5,13 @@ is checked against C MuJoCo's ``mj_step`` RK4 on the same grid and against the p
 ``integrator="mjx"`` path (``mjx.step``) is checked as follows.
 
 References: C MuJoCo (float64) on ``forecast_model`` (same model, same dt = 0.05 s): (1) its own
-``mj_step`` (RK4); (2) the same physics (``mj_forward`` accelerations) integrated by the RK4
-scheme MJX implements, which isolates MJX's float32 arithmetic from the choice of integrator:
-before mujoco-mjx 4.1, classical RK4 with the quaternion advanced by the exponential map of the
-RK-weighted body rate (``mj_integratePos``; second order in attitude); from 4.1 MJX integrates
-orientations as C MuJoCo 4.1 does (Runge-Kutta-Munthe-Kaas, fourth order), so its scheme is C's
-``mj_step`` itself; (3) the plant (C MuJoCo, RK4 at 5 ms) for the cost of the coarse grid.
+``mj_step`` (RK4), which from mujoco-mjx 4.1 (pinned in pyproject.toml) is the scheme MJX
+implements (orientations by Runge-Kutta-Munthe-Kaas, fourth order, as C MuJoCo 4.1), so the gap
+is MJX's float32 arithmetic alone; (2) the plant (C MuJoCo, RK4 at 5 ms) for the cost of the
+coarse grid.
 """
 
 import dataclasses
-import importlib.metadata
 import json
 import os
 import re
@@ -28,6 +25,8 @@ import numpy as np
 import pytest
 
 from empc_mj import controller as C
+from empc_mj import cycle_call, runtime
+from empc_mj.runtime import RuntimeOptions
 from empc_mj.forecast import ForecastSpec, forecast_model, make_forecast
 from empc_mj.model import analyse
 from empc_mj.plant import Plant
@@ -35,11 +34,6 @@ from empc_mj.state import free_joint_to_state, state_to_free_joint, wrap_error
 
 X0 = np.array([0.3, -0.2, 1.5, 0.2, -0.15, 0.7, 0.8, -0.4, 0.3, 0.3, -0.2, 0.25])  # tilted, moving
 E = 8
-RK4_A, RK4_B = (0.5, 0.5, 1.0), (1 / 6, 1 / 3, 1 / 3, 1 / 6)
-# mujoco-mjx 4.1 integrates orientations in RK4 as C MuJoCo 4.1 does (see the module docstring)
-MJX_RKMK = tuple(int(x) for x in importlib.metadata.version("mujoco-mjx").split(".")[:2]) >= (4, 1)
-
-
 def rel_err(states, ref):
     """Elementwise |diff| / max(1, |ref|): absolute below unit magnitude, relative above."""
     return np.abs(wrap_error(np.asarray(states, float) - ref)) / np.maximum(1.0, np.abs(ref))
@@ -58,25 +52,6 @@ def rollout(model, qpos, qvel, U, substeps, periods, step):
     return out
 
 
-def mjx_scheme_step(model, data):
-    """One RK4 step as MJX's ``rungekutta4`` takes it, with C MuJoCo's derivatives."""
-    if MJX_RKMK:                   # the same scheme as C MuJoCo's own RK4
-        return mujoco.mj_step(model, data)
-    h, q0, v0 = model.opt.timestep, data.qpos.copy(), data.qvel.copy()
-    mujoco.mj_forward(model, data)
-    V, F = [v0], [data.qacc.copy()]
-    for a in RK4_A:
-        q = q0.copy()
-        mujoco.mj_integratePos(model, q, a * V[-1], h)
-        data.qpos[:], data.qvel[:] = q, v0 + a * h * F[-1]
-        mujoco.mj_forward(model, data)
-        V.append(data.qvel.copy())
-        F.append(data.qacc.copy())
-    q = q0.copy()
-    mujoco.mj_integratePos(model, q, sum(b * v for b, v in zip(RK4_B, V)), h)
-    data.qpos[:], data.qvel[:] = q, v0 + h * sum(b * f for b, f in zip(RK4_B, F))
-
-
 @pytest.fixture(scope="module")
 def case(vehicle, forecast_spec, forecast):
     rng = np.random.default_rng(7)
@@ -87,8 +62,7 @@ def case(vehicle, forecast_spec, forecast):
     args = (model, qpos, qvel, U, forecast_spec.substeps, forecast_spec.periods)
     return dict(U=U, qpos=qpos, qvel=qvel,
                 mjx=np.asarray(forecast(qpos, qvel, U)),           # (E, N, 12) float32
-                c_step=rollout(*args, mujoco.mj_step),
-                c_scheme=rollout(*args, mjx_scheme_step))
+                c_step=rollout(*args, mujoco.mj_step))
 
 
 def test_rk4_forecast_matches_c_mj_step(vehicle, case, rk4_forecast):
@@ -121,29 +95,20 @@ def test_forecast_shape_and_dtype(case, forecast_spec):
     assert case["mjx"].dtype == np.float32
 
 
-def test_forecast_matches_c_physics_in_float32(case):
-    """Every per-period state of every member within 1e-5 relative of C MuJoCo's physics
-    integrated by the same scheme: float32 (eps 1.2e-7) over 20 RK4 steps, measured ~1e-6."""
-    err = rel_err(case["mjx"], case["c_scheme"])
-    print(f"MJX float32 vs C physics, same RK4 scheme: max rel err {err.max():.2e}")
-    assert err.max() <= 1e-5
-
-
-def test_forecast_close_to_c_mj_step(case):
-    """Against C ``mj_step`` at the same dt the gap is the integrators', not float32's: before
-    mujoco-mjx 4.1 MJX's quaternion update in RK4 is second-order accurate, C MuJoCo's is
-    fourth-order. Measured 7e-5 relative at dt = 0.05 s over 1 s (and no smaller under x64);
-    bounded here at 5e-4. From 4.1 the two are one scheme: 6.5e-7 (float32)."""
+def test_forecast_matches_c_mj_step_in_float32(case):
+    """Every per-period state of every member within 1e-5 relative of C MuJoCo's ``mj_step``,
+    the same RK4 scheme: float32 round-off (eps 1.2e-7, a few ulps a step over 20 steps;
+    measured 6.5e-7). A second-order attitude update (MJX before 4.1: 7e-5) fails it."""
     err = rel_err(case["mjx"], case["c_step"])
     print(f"MJX float32 vs C mj_step: max rel err {err.max():.2e}, "
           f"per period {err.max(axis=(0, 2))}")
-    assert err.max() <= 5e-4
+    assert err.max() <= 1e-5
 
 
 def test_forecast_matches_c_mj_step_at_plant_dt(vehicle, case):
     """On the plant's own grid (RK4, 5 ms) the MJX forecast equals C MuJoCo's ``mj_step``
-    rollouts of the same member commands to 1e-5 relative: MJX's second-order quaternion
-    update (before mujoco-mjx 4.1) costs ~2e-6 there (measured), float32 ~1e-6."""
+    rollouts of the same member commands to 1e-5 relative: float32 round-off over 200 steps
+    (~1e-6 measured)."""
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=vehicle.model.opt.timestep,
                         integrator="mjx")
     assert spec.substeps == 50
@@ -169,28 +134,24 @@ qpos, qvel = t.state_to_free_joint(t.X0)
 out = np.asarray(jax.jit(make_forecast(v, spec))(qpos, qvel, U))
 args = (t.forecast_model(v, spec), qpos, qvel, U, spec.substeps, spec.periods)
 print(json.dumps({"dtype": str(out.dtype),
-                  "scheme": float(t.rel_err(out, t.rollout(*args, t.mjx_scheme_step)).max()),
                   "mj_step": float(t.rel_err(out, t.rollout(*args, mujoco.mj_step)).max())}))
 """
 
 
 def test_forecast_gap_is_not_float32(case):
     """The same forecast in float64 (a fresh process with JAX_ENABLE_X64=1: switching x64 on
-    after float32 traces breaks MJX lowering in this JAX): it matches the same-scheme C
-    reference to 1e-10 (round-off; measured 2e-15), and its gap to ``mj_step`` equals the
-    float32 one within 3e-6 (a few float32 errors, measured 3e-7), so that gap is the
-    integrator's, not the precision's (from mujoco-mjx 4.1, one scheme, both gaps round-off)."""
+    after float32 traces breaks MJX lowering in this JAX) matches C ``mj_step`` to 1e-10
+    (float64 round-off over 20 steps, eps 2.2e-16; measured ~2e-15): the scheme is C's, so the
+    float32 forecast's gap to it is its precision alone."""
     env = dict(os.environ, JAX_ENABLE_X64="1")
     res = subprocess.run([sys.executable, "-c", X64_SCRIPT,
                           str(Path(__file__).parent), json.dumps(case["U"].tolist())],
                          env=env, capture_output=True, text=True, timeout=300, check=True)
     r = json.loads(res.stdout.strip().splitlines()[-1])
-    f32_gap = rel_err(case["mjx"], case["c_step"]).max()
-    print(f"x64 MJX: vs same scheme {r['scheme']:.1e}, vs mj_step {r['mj_step']:.2e} "
-          f"(float32: {f32_gap:.2e})")
+    print(f"x64 MJX vs mj_step {r['mj_step']:.2e} "
+          f"(float32: {rel_err(case['mjx'], case['c_step']).max():.2e})")
     assert r["dtype"] == "float64"
-    assert r["scheme"] <= 1e-10
-    assert abs(r["mj_step"] - f32_gap) <= 3e-6
+    assert r["mj_step"] <= 1e-10
 
 
 def test_forecast_grid_cost(vehicle, case):
@@ -211,41 +172,61 @@ def test_forecast_grid_cost(vehicle, case):
     assert d_c.max() <= 1e-6
 
 
-def test_empc_cycle_compiles_once(vehicle):
-    """Repeated cycles with new states, goals and keys reuse one compiled cycle; a second
-    controller with the same configuration shares it."""
+def test_empc_cycle_compiles_once(vehicle, caplog):
+    """Repeated cycles with new states, goals and keys reuse one compiled cycle (JAX's own
+    cache holds one executable, and its compile log stays silent); a second controller with the
+    same configuration shares it."""
     params = C.EMPCParams(ensemble=16)
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # the climb default
     ctl = C.EMPC(vehicle, spec, params)
-    before = C.TRACE_COUNT["cycle"]
     st = ctl.init()
     rng = np.random.default_rng(3)
-    for i in range(4):
-        qpos, qvel = state_to_free_joint(X0 + rng.normal(scale=0.05, size=12))
-        goal = np.zeros(12)
-        goal[:3] = rng.normal(size=3)
-        ctrl, st, info = ctl.step(st, qpos, qvel, goal, jax.random.key(i))
-        assert ctrl.shape == (4,) and np.all(np.isfinite(ctrl))
-        assert np.all(ctrl >= vehicle.ctrl_lo) and np.all(ctrl <= vehicle.ctrl_hi)
-        # The diagnostic comes back as host values: the Gram matrix and its 4th singular value.
-        G = info.spread_gram
-        assert isinstance(G, np.ndarray) and G.shape == (12, 12)
-        np.testing.assert_allclose(G, G.T, rtol=1e-5, atol=1e-6 * np.abs(G).max())
-        sv = np.sqrt(np.clip(np.linalg.eigvalsh(G), 0, None))[::-1]
-        assert isinstance(info.weakest_singular, float)
-        assert info.weakest_singular == pytest.approx(sv[3], rel=1e-9) and sv[3] > 1.0
-    assert C.TRACE_COUNT["cycle"] - before <= 1
-    after = C.TRACE_COUNT["cycle"]
-    twin = C.EMPC(analyse(vehicle.path), spec, params)   # new Vehicle object
-    twin.step(twin.init(), qpos, qvel, goal, jax.random.key(99))
-    twin.step(st, qpos, qvel, goal, jax.random.key(100))
-    assert C.TRACE_COUNT["cycle"] == after
+    qpos, qvel = state_to_free_joint(X0)
+    ctl.step(st, qpos, qvel, np.zeros(12), jax.random.key(99))          # compiled here at most
+    caplog.set_level("DEBUG")
+    with jax.log_compiles(True):
+        for i in range(4):
+            qpos, qvel = state_to_free_joint(X0 + rng.normal(scale=0.05, size=12))
+            goal = np.zeros(12)
+            goal[:3] = rng.normal(size=3)
+            ctrl, st, info = ctl.step(st, qpos, qvel, goal, jax.random.key(i), i)
+            assert ctrl.shape == (4,) and np.all(np.isfinite(ctrl))
+            assert np.all(ctrl >= vehicle.ctrl_lo) and np.all(ctrl <= vehicle.ctrl_hi)
+            # The diagnostic comes back as host values: the Gram matrix and its 4th singular
+            # value. G is computed as S^T S, symmetric by construction up to the order of the
+            # sums: a few float32 ulps (eps 1.2e-7) of its largest entry.
+            G = info.spread_gram
+            assert isinstance(G, np.ndarray) and G.shape == (12, 12)
+            np.testing.assert_allclose(G, G.T, rtol=0, atol=1e-6 * np.abs(G).max())
+            sv = np.sqrt(np.clip(np.linalg.eigvalsh(G), 0, None))[::-1]
+            assert isinstance(info.weakest_singular, float)
+            assert info.weakest_singular == pytest.approx(sv[3], rel=1e-9) and sv[3] > 1.0
+        twin = C.EMPC(analyse(vehicle.path), spec, params)   # new Vehicle object
+        twin.step(twin.init(), qpos, qvel, goal, jax.random.key(99))
+        twin.step(st, qpos, qvel, goal, jax.random.key(100))
+    assert twin._cycle is ctl._cycle
+    assert [fn._cache_size() for fn in ctl.compiled()] == [1]
+    assert not [r for r in caplog.records if "ompil" in r.getMessage()], caplog.text
+
+
+def pure_cycle(ctl):
+    """The controller's cycle compiled on its own, as ``step`` compiles it (``runtime.jit``: the
+    same XLA options), without the call's packing."""
+    return runtime.jit(ctl.build_cycle(ctl._shared()), ctl.options)
 
 
 def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
     """``step(..., key, index)`` runs the pure cycle with ``fold_in(key, index)`` (folded on the
     device) and returns the command and what the closed loop logs as NumPy values, equal to the
-    pure cycle's own outputs."""
+    pure cycle's own outputs.
+
+    The two are separate compilations of one computation (the packing adds bit-casts and a
+    concatenation around it), so XLA may fuse and order the forecast's float32 sums
+    differently: an ulp or two of the terminal states (eps 1.2e-7 relative, ~2e-7 m at the
+    1.5 m positions). The update divides the members' spread by rho = 1e-3 and applies gains of
+    sigma^2 / (sigma^2 + 1) in those units, so an ulp of forecast moves the command by up to
+    ~200 ulps of a 5 N command (ulp 4.8e-7 N): 1e-4 N. The spread, the mean and the Gram
+    matrix are sums over 16 members of such values: a few ulps each relative to their size."""
     params = C.EMPCParams(ensemble=16)
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
     ctl = C.EMPC(vehicle, spec, params)
@@ -254,39 +235,52 @@ def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
     goal[:3] = X0[:3] + 1.0
     st, key = ctl.init(), jax.random.key(11)
     ctrl, new, info = ctl.step(st, qpos, qvel, goal, key, 7)
-    pure = jax.jit(ctl._build_cycle())                      # compiled once for the three below
+    pure = pure_cycle(ctl)                                  # compiled once for the three below
     ref_ctrl, ref_new, ref = pure(st, qpos, qvel, goal, jax.random.fold_in(key, 7))
-    np.testing.assert_allclose(ctrl, ref_ctrl, atol=1e-6)
+    print("step vs pure cycle: ctrl", np.abs(ctrl - ref_ctrl).max(),
+          "post std", np.abs(info.posterior_std - ref.posterior_std).max(),
+          "mean", np.abs(info.forecast_mean - ref.forecast_mean).max(),
+          "pos", np.abs(np.asarray(info.forecast_pos) - ref.forecast_pos).max(),
+          "gram", np.abs(info.spread_gram - ref.spread_gram).max() / np.abs(ref.spread_gram).max())
+    np.testing.assert_allclose(ctrl, ref_ctrl, rtol=0, atol=1e-4)
     assert isinstance(info.posterior_std, np.ndarray) and info.posterior_std.shape == (4,)
-    # A spread of ~1e-3 N among ~5 N commands: float32 resolves it to ~5e-7 N.
-    np.testing.assert_allclose(info.posterior_std, ref.posterior_std, atol=2e-6)
-    assert info.prior_sigma == pytest.approx(float(st.sigma), rel=1e-6)
+    # A spread of ~1e-3 N among ~5 N commands: it inherits the commands' 1e-4 N.
+    np.testing.assert_allclose(info.posterior_std, ref.posterior_std, rtol=0, atol=1e-4)
+    # The prior's sigma is the state's, copied through: exact.
+    assert info.prior_sigma == float(st.sigma)
     # The new state and the forecast's summary travel through the one host vector (bit-cast
     # floats): host arrays of the compute dtype, equal to the pure cycle's.
     for got, want in ((new.center, ref_new.center), (new.sigma, ref_new.sigma)):
         assert isinstance(got, np.ndarray) and got.dtype == np.float32
-        np.testing.assert_allclose(got, want, rtol=1e-6)
-    np.testing.assert_allclose(info.forecast_mean, ref.forecast_mean, rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(info.forecast_pos), ref.forecast_pos, atol=1e-6)
-    np.testing.assert_allclose(info.spread_gram, ref.spread_gram, rtol=1e-4,
-                               atol=1e-6 * np.abs(ref.spread_gram).max())
+    np.testing.assert_allclose(new.center, ref_new.center, rtol=0, atol=1e-4)   # the command
+    assert new.sigma == ref_new.sigma                          # the constant rule's sigma0
+    # States of size <= ~2 (m, rad, m/s): a few ulps of 2 (2.4e-7 each).
+    np.testing.assert_allclose(info.forecast_mean, ref.forecast_mean, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(info.forecast_pos), ref.forecast_pos, rtol=0, atol=1e-6)
+    # Entries are squares of spreads in units of rho: an ulp of the states (2e-7 m) over
+    # rho = 1e-3 perturbs each whitened entry by 2e-4 of a spread of order 1..100, i.e. up to
+    # 1e-4 relative to the largest entry.
+    np.testing.assert_allclose(info.spread_gram, ref.spread_gram, rtol=0,
+                               atol=1e-4 * np.abs(ref.spread_gram).max())
     # A raw uint32 key holds the same bits as the typed one: the same cycle. Another key is
     # another cycle (the key's data, read once per key object, is not kept from the last one).
     np.testing.assert_array_equal(ctl.step(st, qpos, qvel, goal, jax.random.PRNGKey(11), 7)[0],
                                   ctrl)
     other = ctl.step(st, qpos, qvel, goal, jax.random.key(12), 7)[0]
     ref_other = pure(st, qpos, qvel, goal, jax.random.fold_in(jax.random.key(12), 7))[0]
-    np.testing.assert_allclose(other, ref_other, atol=1e-6)
-    assert not np.allclose(other, ctrl, atol=1e-9)
+    np.testing.assert_allclose(other, ref_other, rtol=0, atol=1e-4)
+    # Another key draws another prior (spread 0.01 N a rotor): far more than the 1e-4 N above.
+    assert np.abs(other - ctrl).max() > 1e-3
     # The returned state feeds the next cycle as it is.
     again = ctl.step(new, qpos, qvel, goal, key, 8)
     ref_again = pure(new, qpos, qvel, goal, jax.random.fold_in(key, 8))
-    np.testing.assert_allclose(again[0], ref_again[0], atol=1e-6)
-    assert not np.allclose(ctl.step(st, qpos, qvel, goal, key, 8)[0], ctrl, atol=1e-9)
+    np.testing.assert_allclose(again[0], ref_again[0], rtol=0, atol=1e-4)
+    assert np.abs(ctl.step(st, qpos, qvel, goal, key, 8)[0] - ctrl).max() > 1e-3
     with pytest.raises(ValueError, match="cycle index"):
         ctl.step(st, qpos, qvel, goal, key, C.MAX_CYCLE_INDEX)
-    # The call split for benchmarks (prepare -> compiled function -> finish) is the call, and
-    # the input vector may already be on the device.
+    # The call split for benchmarks (prepare -> compiled function -> finish) is the call: the
+    # same compiled program on the same bits, so bit for bit; the input vector may already be
+    # on the device.
     fn, u, finish = ctl._cycle.prepare(st, qpos, qvel, goal, key, 7)
     assert u.dtype == np.uint32 and u.ndim == 1
     for arg in (u, jax.device_put(u)):
@@ -300,8 +294,9 @@ def test_the_diagnostic_is_solved_when_read_not_in_the_call(vehicle, monkeypatch
     """The command does not wait for the gain-health eigenvalue solve: ``step`` returns without
     it, and ``info.weakest_singular`` solves ``spread_gram`` each time it is read."""
     calls = []
-    solve = C.weakest_singular
-    monkeypatch.setattr(C, "weakest_singular", lambda g, k: calls.append(k) or solve(g, k))
+    solve = cycle_call.weakest_singular
+    monkeypatch.setattr(cycle_call, "weakest_singular",
+                        lambda g, k: calls.append(k) or solve(g, k))
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
     ctl = C.EMPC(vehicle, spec, C.EMPCParams(ensemble=16))
     qpos, qvel = state_to_free_joint(X0)
@@ -313,32 +308,34 @@ def test_the_diagnostic_is_solved_when_read_not_in_the_call(vehicle, monkeypatch
 
 
 def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
-    """The cycle's result written to pinned host memory (``runtime.HOST_TRANSFERS = "pinned"``,
-    what "auto" picks on a GPU; the CPU backend runs it too) gives exactly what the plain
-    transfer gives: the same command, spreads, Gram matrix and state, and the forecast's
-    positions stay on the device; its input, through one pinned array rewritten each call, is
-    each cycle's own. "auto" is the plain transfer on the CPU."""
-    from empc_mj import runtime
+    """The cycle's result written to pinned host memory (``RuntimeOptions(host_transfers=
+    "pinned")``, what "auto" picks on a GPU; the CPU backend runs it too) gives exactly what
+    the plain transfer gives: the same command, spreads, Gram matrix and state, and the
+    forecast's positions stay on the device; its input, through one pinned array rewritten each
+    call, is each cycle's own. Bit for bit, because only where the input and result live
+    differs: the cycle's computation is the same HLO on the same backend and XLA options, and
+    the result's bytes are copied, not converted. "auto" is the plain transfer on the CPU."""
     params = C.EMPCParams(ensemble=16)
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
     qpos, qvel = state_to_free_joint(X0)
     goal = np.zeros(12)
     goal[:3] = X0[:3] + 1.0
     out, placed = {}, []
-    real_jit = C.jit
+    real_jit = cycle_call.jit
 
-    def recording_jit(fn, **kwargs):                   # where jit_cycle puts the cycle's result
+    def recording_jit(fn, options, **kwargs):          # where jit_cycle puts the cycle's result
         placed.append(kwargs.get("out_shardings"))
-        return real_jit(fn, **kwargs)
-    monkeypatch.setattr(C, "jit", recording_jit)
+        return real_jit(fn, options, **kwargs)
+    monkeypatch.setattr(cycle_call, "jit", recording_jit)
     runs = {}
-    for kind in ("pageable", "pinned", "pinned, read from its buffer"):
-        monkeypatch.setattr(runtime, "HOST_TRANSFERS", kind.split(",")[0])
-        monkeypatch.setattr(runtime, "PINNED_READ", "buffer" if "buffer" in kind else "asarray")
-        ctl = C.EMPC(vehicle, spec, params)
+    # (the pinned result read through np.asarray instead: test_read_host_..., one compile less)
+    kinds = {"pageable": RuntimeOptions(host_transfers="pageable"),
+             "pinned": RuntimeOptions(host_transfers="pinned")}
+    for kind, options in kinds.items():
+        ctl = C.EMPC(vehicle, spec, params, options)
         out[kind] = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(3), 2)
         # Later cycles with other inputs: the pinned input array, rewritten in place each call
-        # (runtime.PinnedSlot), carries each cycle's own input.
+        # (cycle_call.PinnedSlot), carries each cycle's own input.
         state, runs[kind] = out[kind][1], []
         for i in range(3):
             ctrl, state, info = ctl.step(state, qpos + 0.01 * i, qvel, goal, jax.random.key(3), i)
@@ -346,11 +343,11 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
         # the split call takes its input vector as NumPy or as a JAX array, through the slot too
         fn, u, finish = ctl._cycle.prepare(state, qpos, qvel, goal, jax.random.key(3), 5)
         runs[kind].append((finish(fn(u))[0], finish(fn(jax.device_put(u)))[0]))
-    assert runtime.pinned_host().memory_kind == "pinned_host"
-    # The pinned cycle was compiled here (its cache key differs) with its result in pinned host
-    # memory and the forecast's positions in device memory.
-    kinds = [tuple(s.memory_kind for s in shard) for shard in placed if shard is not None]
-    assert kinds == [("pinned_host", "device")]
+    assert cycle_call.pinned_host(kinds["pinned"]).memory_kind == "pinned_host"
+    # The pinned cycles were compiled here (their cache keys differ) with the result in pinned
+    # host memory and the forecast's positions in device memory.
+    memory = [tuple(s.memory_kind for s in shard) for shard in placed if shard is not None]
+    assert memory == [("pinned_host", "device")]
     (c0, s0, i0), (c1, s1, i1) = out["pageable"], out["pinned"]
     np.testing.assert_array_equal(c1, c0)
     np.testing.assert_array_equal(i1.posterior_std, i0.posterior_std)
@@ -358,60 +355,53 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
     assert i1.forecast_pos.sharding.memory_kind == i0.forecast_pos.sharding.memory_kind == "device"
     np.testing.assert_array_equal(np.asarray(i1.forecast_pos), np.asarray(i0.forecast_pos))
     np.testing.assert_array_equal(s1.center, s0.center)
-    for kind in ("pinned", "pinned, read from its buffer"):
-        (c, s, i) = out[kind]
-        np.testing.assert_array_equal(c, c0)
-        np.testing.assert_array_equal(i.spread_gram, i0.spread_gram)
-        for got, want in zip(runs[kind], runs["pageable"]):
-            for g, w in zip(got, want):
-                np.testing.assert_array_equal(g, w)
+    for got, want in zip(runs["pinned"], runs["pageable"]):
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g, w)
     np.testing.assert_array_equal(*runs["pinned"][-1])
     assert not np.array_equal(runs["pinned"][0][0], runs["pinned"][2][0])
-    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "auto")
-    assert runtime.host_transfers() == "pageable" and runtime.pinned_host() is None
-    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "zero-copy")
-    with pytest.raises(ValueError, match="HOST_TRANSFERS"):
-        runtime.pinned_host()
-    monkeypatch.setattr(runtime, "RESULT_WAIT", "spin")
-    with pytest.raises(ValueError, match="RESULT_WAIT"):
-        runtime.read_host(i1.forecast_pos)
+    auto = RuntimeOptions()
+    assert auto.transfers() == "pageable" and cycle_call.pinned_host(auto) is None
+    for bad in ({"host_transfers": "zero-copy"}, {"result_wait": "spin"},
+                {"pinned_read": "mmap"}):
+        with pytest.raises(ValueError, match=f"RuntimeOptions.{next(iter(bad))}"):
+            RuntimeOptions(**bad)
 
 
 def test_read_host_copies_pinned_results_from_their_buffer_and_polls_off_the_cpu(monkeypatch):
-    """``runtime.read_host``: with ``PINNED_READ = "buffer"`` a pinned result is copied from its
-    buffer (a writeable copy; ``np.asarray`` gives a read-only view), a device result still
-    goes through ``np.asarray``; ``RESULT_WAIT = "poll"`` waits off the CPU backend (faked
+    """``cycle_call.read_host``: with ``pinned_read = "buffer"`` a pinned result is copied from
+    its buffer (a writeable copy; ``np.asarray`` gives a read-only view), a device result still
+    goes through ``np.asarray``; ``result_wait = "poll"`` waits off the CPU backend (faked
     here) and gives the same values. Both are the defaults (measured faster on a GPU)."""
-    from empc_mj import runtime
-    assert (runtime.PINNED_READ, runtime.RESULT_WAIT) == ("buffer", "poll")
-    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "pinned")
+    defaults = RuntimeOptions()
+    assert (defaults.pinned_read, defaults.result_wait) == ("buffer", "poll")
+    pinned_opts = RuntimeOptions(host_transfers="pinned")
     values = np.arange(6, dtype=np.float32)
-    pinned = jax.device_put(values, runtime.pinned_host())
-    on_device = jax.device_put(values, runtime.pinned_host().with_memory_kind("device"))
-    monkeypatch.setattr(runtime, "PINNED_READ", "asarray")
-    assert not runtime.read_host(pinned).flags.writeable
-    monkeypatch.setattr(runtime, "PINNED_READ", "buffer")
-    copied = runtime.read_host(pinned)
+    pinned = jax.device_put(values, cycle_call.pinned_host(pinned_opts))
+    on_device = jax.device_put(values,
+                               cycle_call.pinned_host(pinned_opts).with_memory_kind("device"))
+    as_array = RuntimeOptions(host_transfers="pinned", pinned_read="asarray")
+    assert not cycle_call.read_host(pinned, as_array).flags.writeable
+    copied = cycle_call.read_host(pinned, pinned_opts)
     np.testing.assert_array_equal(copied, values)
-    assert copied.flags.writeable and not runtime.read_host(on_device).flags.writeable
-    assert runtime.result_reading() == ("block", "buffer")    # the CPU backend does not poll
-    monkeypatch.setattr(runtime.jax, "default_backend", lambda: "gpu")
-    assert runtime.result_reading() == ("poll", "buffer")
-    np.testing.assert_array_equal(runtime.read_host(jax.jit(lambda v: 2 * v)(pinned)),
-                                  2 * values)
-    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "pageable")
-    assert runtime.result_reading() == ("poll", "asarray")     # nothing pinned to read from
+    assert copied.flags.writeable
+    assert not cycle_call.read_host(on_device, pinned_opts).flags.writeable
+    assert cycle_call.result_reading(pinned_opts) == ("block", "buffer")   # the CPU: no poll
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert cycle_call.result_reading(pinned_opts) == ("poll", "buffer")
+    np.testing.assert_array_equal(
+        cycle_call.read_host(jax.jit(lambda v: 2 * v)(pinned), pinned_opts), 2 * values)
+    assert cycle_call.result_reading(RuntimeOptions(host_transfers="pageable")) == \
+        ("poll", "asarray")                                      # nothing pinned to read from
 
 
-def test_pinned_slot_carries_each_write_to_the_program(monkeypatch):
-    """``runtime.PinnedSlot``: a program declared to read pinned memory sees each write to the
-    one reused array; a vector of another size is refused."""
-    from empc_mj import runtime
-    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "pinned")
-    pinned = runtime.pinned_host()
+def test_pinned_slot_carries_each_write_to_the_program():
+    """``cycle_call.PinnedSlot``: a program declared to read pinned memory sees each write to
+    the one reused array; a vector of another size is refused."""
+    pinned = cycle_call.pinned_host(RuntimeOptions(host_transfers="pinned"))
     double = jax.jit(lambda w: 2 * jax.device_put(w, pinned.with_memory_kind("device")),
                      in_shardings=pinned)
-    slot = runtime.PinnedSlot(5, np.uint32, pinned)
+    slot = cycle_call.PinnedSlot(5, np.uint32, pinned)
     first = np.asarray(double(slot.write(np.arange(5, dtype=np.uint32))))
     np.testing.assert_array_equal(first, 2 * np.arange(5))
     second = double(slot.write(np.arange(10, 15, dtype=np.uint32)))
@@ -423,22 +413,19 @@ def test_pinned_slot_carries_each_write_to_the_program(monkeypatch):
 def test_auto_transfers_do_not_pin_under_the_vmm_allocator(monkeypatch):
     """XLA's VMM allocator (asked for, or forced by a command-buffer update mode) crashed the
     pinned cycle on a GPU: "auto" resolves to the plain transfer there, to pinned elsewhere."""
-    from empc_mj import runtime
     assert not runtime.vmm_allocator({})
     assert not runtime.vmm_allocator({"XLA_FLAGS": "--xla_gpu_enable_command_buffer="})
     assert runtime.vmm_allocator({"XLA_PYTHON_CLIENT_ALLOCATOR": " VMM "})
     assert runtime.vmm_allocator(
         {"XLA_FLAGS": "--xla_gpu_graph_min_graph_size=1 "
                       "--xla_gpu_command_buffer_update_mode=SKIP_TEMP"})
-    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "auto")
-    monkeypatch.setattr(runtime.jax, "default_backend", lambda: "gpu")
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     monkeypatch.delenv("XLA_PYTHON_CLIENT_ALLOCATOR", raising=False)
     monkeypatch.setenv("XLA_FLAGS", "")
-    assert runtime.host_transfers() == "pinned"
+    assert RuntimeOptions().transfers() == "pinned"
     monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_command_buffer_update_mode=SKIP_TEMP")
-    assert runtime.host_transfers() == "pageable"
-    monkeypatch.setattr(runtime, "HOST_TRANSFERS", "pinned")     # asked for: kept
-    assert runtime.host_transfers() == "pinned"
+    assert RuntimeOptions().transfers() == "pageable"
+    assert RuntimeOptions(host_transfers="pinned").transfers() == "pinned"   # asked for: kept
 
 
 def test_gram_update_path_gives_the_same_command(vehicle):
@@ -530,7 +517,7 @@ def test_members_split_over_cpu_devices_equal_one_device(vehicle, monkeypatch):
     np.testing.assert_allclose(np.asarray(split), np.asarray(one), rtol=1e-6, atol=2e-6)
 
 
-def test_forecast_fast_paths_give_the_reference_result(vehicle, case, rk4_forecast, monkeypatch):
+def test_forecast_fast_paths_give_the_reference_result(vehicle, case, rk4_forecast):
     """The default forecast (lean dynamics, tuned XLA CPU options) against (a) ``mjx.forward``
     as its dynamics, (b) XLA's default CPU options and (c) the loop unrolled two periods at a
     time: every per-period state within 1e-5 relative (float32 round-off, ~1e-6)."""
@@ -539,10 +526,10 @@ def test_forecast_fast_paths_give_the_reference_result(vehicle, case, rk4_foreca
     args = (case["qpos"], case["qvel"], case["U"])
     spec = ForecastSpec(0.25, 4, 0.125, dynamics="forward")
     variants = {"mjx.forward": D.jit(make_forecast(vehicle, spec))(*args)}
-    monkeypatch.setattr(D, "XLA_CPU_TUNING", False)
-    assert D.cpu_compiler_options() == {}
-    variants["XLA defaults"] = D.jit(make_forecast(vehicle, ForecastSpec(0.25, 4, 0.125)))(*args)
-    monkeypatch.undo()
+    defaults = D.RuntimeOptions(xla_cpu_tuning=False)
+    assert D.cpu_compiler_options(defaults) == {} and D.cpu_compiler_options()
+    variants["XLA defaults"] = D.jit(make_forecast(vehicle, ForecastSpec(0.25, 4, 0.125)),
+                                     defaults)(*args)
     short = ForecastSpec(0.25, 2, 0.125, unroll=2)
     variants["unrolled"] = np.concatenate(
         [D.jit(make_forecast(vehicle, short))(*args), ref[:, 2:]], axis=1)
@@ -560,7 +547,7 @@ def test_warp_forecast_matches_the_jax_forecast(vehicle, case, forecast_spec):
     spec = dataclasses.replace(forecast_spec, impl="warp")
     out = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"], case["U"]))
     assert out.shape == case["mjx"].shape and out.dtype == np.float32
-    for name, ref in (("C physics, same scheme", case["c_scheme"]), ("JAX forecast", case["mjx"])):
+    for name, ref in (("C mj_step, the same scheme", case["c_step"]), ("JAX forecast", case["mjx"])):
         err = rel_err(out, ref)
         print(f"MuJoCo Warp vs {name}: max rel err {err.max():.1e}")
         assert err.max() <= 1e-5, name

@@ -10,7 +10,7 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
-from empc_mj.controller import CycleInfo
+from empc_mj.cycle_call import CycleInfo
 from empc_mj.controllers import build_controller
 from empc_mj.goals import GoalSchedule
 from empc_mj.model import analyse

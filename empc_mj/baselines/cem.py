@@ -42,24 +42,18 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
+from ..controller_base import (SamplingController, cycle_info, fraction, next_state, option,
+                               positive_int, positive_number)
 from ..errors import UserError
-from .common import (SamplerParams, Option, SamplingController, cycle_info, fraction, next_state,
-                     noise_scale_option, objective, parse_options, positive_int,
-                     positive_number, spread_from_config)
-
-OPTIONS = {
-    "iterations": Option(2, positive_int, "refits per cycle; the E rollouts are split across"),
-    "elite_fraction": Option(0.1, fraction, "elites per iteration, at least 2"),
-    "std_min": Option(0.1, positive_number, "floor of the refit std, units of the prior sigma"),
-    "noise_scale": noise_scale_option(),
-}
+from .common import SamplerParams, objective
 
 
 @dataclass(frozen=True)
 class CEMParams(SamplerParams):
-    iterations: int = 2
-    elite_fraction: float = 0.1
-    std_min: float = 0.1
+    iterations: int = option(2, positive_int, "refits per cycle; the E rollouts are split across")
+    elite_fraction: float = option(0.1, fraction, "elites per iteration, at least 2")
+    std_min: float = option(0.1, positive_number,
+                            "floor of the refit std, units of the prior sigma")
 
     @property
     def sizes(self) -> tuple[int, ...]:
@@ -70,16 +64,12 @@ class CEMParams(SamplerParams):
     def elites(self, n: int) -> int:
         return min(n, max(2, int(self.elite_fraction * n + 1e-9)))
 
-
-def params_from_config(config) -> CEMParams:
-    o = parse_options("cem", config.controller_options, OPTIONS)
-    p = CEMParams(ensemble=config.ensemble, rho=tuple(config.rho),
-                  spread=spread_from_config(config), **o)
-    if min(p.sizes) < 2:
-        raise UserError(f"invalid configuration: controller_options cem.iterations = "
-                        f"{p.iterations} leaves fewer than 2 of the {p.ensemble} members per "
-                        "iteration")
-    return p
+    def checked(self, name: str) -> "CEMParams":
+        if min(self.sizes) < 2:
+            raise UserError(f"invalid configuration: controller_options {name}.iterations = "
+                            f"{self.iterations} leaves fewer than 2 of the {self.ensemble} "
+                            "members per iteration")
+        return self
 
 
 def refit(eps, J, n_elite: int, std_min: float):
@@ -91,6 +81,7 @@ def refit(eps, J, n_elite: int, std_min: float):
 
 class CEM(SamplingController):
     name = "cem"
+    params_type = CEMParams
 
     def build_cycle(self, sh):
         p = self.params

@@ -36,30 +36,18 @@ from dataclasses import dataclass
 
 import jax.numpy as jnp
 
-from .common import (SamplerParams, Option, SamplingController, boolean, noise_scale_option,
-                     optional_positive_number, parse_options, positive_number, single_pass_cycle,
-                     spread_from_config)
-
-OPTIONS = {
-    "relative_temperature": Option(0.01, positive_number,
-                                   "lambda as a fraction of the members' cost range"),
-    "temperature": Option(None, optional_positive_number, "fixed lambda (units of J)"),
-    "include_nominal": Option(False, boolean, "member 0 is the unperturbed centre"),
-    "noise_scale": noise_scale_option(),
-}
+from ..controller_base import (SamplingController, boolean, optional_positive_number, option,
+                               positive_number)
+from .common import SamplerParams, single_pass_cycle
 
 
 @dataclass(frozen=True)
 class MPPIParams(SamplerParams):
-    relative_temperature: float = 0.01
-    temperature: float | None = None
-    include_nominal: bool = False
-
-
-def params_from_config(config) -> MPPIParams:
-    o = parse_options("mppi", config.controller_options, OPTIONS)
-    return MPPIParams(ensemble=config.ensemble, rho=tuple(config.rho),
-                      spread=spread_from_config(config), **o)
+    relative_temperature: float = option(0.01, positive_number,
+                                         "lambda as a fraction of the members' cost range")
+    temperature: float | None = option(None, optional_positive_number,
+                                       "fixed lambda (units of J)")
+    include_nominal: bool = option(False, boolean, "member 0 is the unperturbed centre")
 
 
 def mppi_weights(J, temperature=None, relative_temperature=0.01):
@@ -89,6 +77,7 @@ def weighted_command(U, w):
 
 class MPPI(SamplingController):
     name = "mppi"
+    params_type = MPPIParams
 
     def build_cycle(self, sh):
         p = self.params

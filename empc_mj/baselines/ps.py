@@ -26,21 +26,13 @@ from dataclasses import dataclass
 
 import jax.numpy as jnp
 
-from .common import (SamplerParams, SamplingController, noise_scale_option, parse_options,
-                     single_pass_cycle, spread_from_config)
-
-OPTIONS = {"noise_scale": noise_scale_option()}
+from ..controller_base import SamplingController
+from .common import SamplerParams, single_pass_cycle
 
 
 @dataclass(frozen=True)
 class PSParams(SamplerParams):
-    """Predictive sampling has no hyper-parameters of its own."""
-
-
-def params_from_config(config) -> PSParams:
-    o = parse_options("ps", config.controller_options, OPTIONS)
-    return PSParams(ensemble=config.ensemble, rho=tuple(config.rho),
-                    spread=spread_from_config(config), **o)
+    """Predictive sampling has no options of its own beyond ``noise_scale``."""
 
 
 def best_member(U, J):
@@ -50,6 +42,7 @@ def best_member(U, J):
 
 class PredictiveSampling(SamplingController):
     name = "ps"
+    params_type = PSParams
 
     def build_cycle(self, sh):
         def choose(U, J):

@@ -1,0 +1,203 @@
+"""One scaffold for every controller on the shared forecast engine (EMPC and the baselines), as
+hydrax's ``SamplingBasedController`` is for its algorithms: a subclass gives its params class
+and ``build_cycle``; the base gives the interface, the constants a cycle closes over and one
+cache of compiled cycles.
+
+* The interface: ``init() -> state``, ``step(state, qpos, qvel, goal, key, index=0) -> (ctrl,
+  state, CycleInfo)``; the whole cycle is one jit call (``cycle_call.jit_cycle``), compiled once
+  per configuration and run settings (``runtime.RuntimeOptions``); PRNG keys come in per cycle.
+* The state: the centre of the next first guess (the applied command; the trim on the first
+  cycle) and the prior's spread, which the spread rule sets (``sampling.SpreadRule``).
+* The params: the shared ensemble size, tolerances and spread rule from the run's config, then
+  the algorithm's own options, declared as fields with ``option`` (default and check) and set
+  from ``RunConfig.controller_options`` (``ControllerParams.from_config``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .cycle_call import CycleInfo, jit_cycle
+from .errors import UserError
+from .forecast import ForecastSpec, make_forecast
+from .model import Vehicle
+from .runtime import DEFAULT_OPTIONS, RuntimeOptions
+from .sampling import SpreadRule
+from .state import ANGLE_MASK, POS
+from .update import whitened_gram
+
+
+class ControllerState(NamedTuple):
+    center: jax.Array   # (nu,) mean of the next first-guess ensemble (the applied command)
+    sigma: jax.Array    # () prior spread, in units of the vehicle's perturbation basis
+    # (NumPy between cycles: jit_cycle carries the state through the host with the command)
+
+
+# --- options: a params field with a default and a check ---------------------------------------
+
+def option(default, check: Callable, doc: str):
+    """A params field settable from ``controller_options``; ``check(value)`` returns the error
+    text, or None when the value is fine."""
+    return dataclasses.field(default=default, metadata={"check": check, "doc": doc})
+
+
+def positive_number(v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        return "must be a positive number"
+    return None
+
+
+def optional_positive_number(v):
+    return None if v is None else positive_number(v)
+
+
+def fraction(v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 1:
+        return "must be a number in (0, 1]"
+    return None
+
+
+def positive_int(v):
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        return "must be an integer >= 1"
+    return None
+
+
+def boolean(v):
+    return None if isinstance(v, bool) else "must be true or false"
+
+
+def one_of(*choices: str) -> Callable:
+    return lambda v: None if v in choices else f"must be one of {', '.join(choices)}"
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """What every controller shares (static under jit); each algorithm's options follow in its
+    subclass, as ``option`` fields."""
+
+    ensemble: int = 100                      # E, rollouts per cycle
+    rho: tuple[float, ...] = (1e-3,) * 12    # per-variable tolerance, C_zz = diag(rho^2)
+    spread: SpreadRule = SpreadRule()        # the prior's spread rule
+
+    @classmethod
+    def options(cls) -> dict[str, dataclasses.Field]:
+        return {f.name: f for f in dataclasses.fields(cls) if "check" in f.metadata}
+
+    @classmethod
+    def config_defaults(cls, config) -> dict:
+        """Option values taken from other config keys when ``controller_options`` omits them."""
+        return {}
+
+    @classmethod
+    def from_config(cls, config) -> "ControllerParams":
+        """The params of ``config``: its shared keys, then ``controller_options`` over the
+        options' defaults; an unknown key or a bad value is one ``UserError`` line."""
+        name, given = config.controller, dict(config.controller_options or {})
+        table = cls.options()
+        unknown = sorted(set(given) - set(table))
+        if unknown:
+            raise UserError(f"invalid configuration: unknown controller_options for {name}: "
+                            f"{', '.join(unknown)} (known: {', '.join(table) or 'none'})")
+        defaults = cls.config_defaults(config)
+        values = {}
+        for key, f in table.items():
+            value = given[key] if key in given else defaults.get(key, f.default)
+            if (isinstance(value, int) and not isinstance(value, bool)
+                    and isinstance(f.default, float)):
+                value = float(value)
+            why = f.metadata["check"](value)
+            if why:
+                where = f"controller_options {name}.{key}" if key in given else key
+                raise UserError(f"invalid configuration: {where} {why}, got {value!r}")
+            values[key] = value
+        spread = SpreadRule(config.spread, config.sigma0, config.spread_floor)
+        return cls(ensemble=config.ensemble, rho=tuple(config.rho), spread=spread,
+                   **values).checked(name)
+
+    def checked(self, name: str) -> "ControllerParams":
+        """Checks across fields (one ``UserError`` line); returns the params."""
+        return self
+
+
+@dataclass(frozen=True)
+class Shared:
+    """The constants a cycle closes over (built once per compiled configuration)."""
+
+    forecast: Callable
+    lo: jax.Array
+    hi: jax.Array
+    P: jax.Array          # (nu, k)
+    P_pinv: jax.Array     # (k, nu)
+    rho: jax.Array        # (12,)
+
+
+_CACHE: dict = {}   # (controller, vehicle, spec, params, run settings) -> the compiled call
+
+
+class SamplingController:
+    """Base of every controller: the interface around a subclass's ``build_cycle(shared)``,
+    which returns ``cycle(state, qpos, qvel, goal, key) -> (ctrl, new_state, CycleInfo)``."""
+
+    name = "base"
+    params_type = ControllerParams
+
+    def __init__(self, vehicle: Vehicle, spec: ForecastSpec, params,
+                 options: RuntimeOptions = DEFAULT_OPTIONS):
+        self.vehicle, self.spec, self.params, self.options = vehicle, spec, params, options
+        key = (type(self), vehicle.path, vehicle.sha256, spec, params, options.cache_key())
+        if key not in _CACHE:
+            _CACHE[key] = jit_cycle(self.build_cycle(self._shared()), vehicle, options)
+        self._cycle = _CACHE[key]
+
+    @property
+    def rollouts_per_cycle(self) -> int:
+        """Forecast rollouts per control cycle, each ``spec.periods`` periods long."""
+        return self.params.ensemble
+
+    def _shared(self) -> Shared:
+        v, dtype = self.vehicle, jnp.result_type(float)
+        P = np.asarray(v.perturbation, float)
+        return Shared(forecast=make_forecast(v, self.spec),
+                      lo=jnp.asarray(v.ctrl_lo, dtype), hi=jnp.asarray(v.ctrl_hi, dtype),
+                      P=jnp.asarray(P, dtype), P_pinv=jnp.asarray(np.linalg.pinv(P), dtype),
+                      rho=jnp.asarray(self.params.rho, dtype))
+
+    def build_cycle(self, sh: Shared):   # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def init(self) -> ControllerState:
+        dtype = jnp.result_type(float)     # host arrays: the state travels in the call's vector
+        return ControllerState(center=np.asarray(self.vehicle.trim, dtype),
+                               sigma=np.asarray(self.params.spread.sigma0, dtype))
+
+    def step(self, state: ControllerState, qpos, qvel, goal, key, index: int = 0):
+        """One control cycle from the plant's qpos/qvel with ``fold_in(key, index)``; returns
+        (ctrl (nu,) NumPy, state, info) (``cycle_call.jit_cycle``)."""
+        return self._cycle(state, qpos, qvel, goal, key, index)
+
+    def compiled(self) -> list:
+        """The jitted programs behind ``step``, one per input layout used so far (tests read
+        their ``_cache_size()``: one compilation each)."""
+        return [packing.program for packing in self._cycle.packings.values()]
+
+
+def next_state(spread: SpreadRule, state: ControllerState, ctrl, post_std, P) -> ControllerState:
+    """Centre the next first guess on the applied command; the spread rule sets its sigma."""
+    return ControllerState(center=ctrl, sigma=spread.next_sigma(state.sigma, post_std, P))
+
+
+def cycle_info(post_std, sigma, Z_hat, Z_prior, rho) -> CycleInfo:
+    """``CycleInfo`` of a cycle: forecast positions/mean over the rollouts ``Z_hat`` (E, 12),
+    the gain-health Gram matrix from the prior-drawn ensemble ``Z_prior`` (``weakest_singular``
+    solves it on the host when read)."""
+    return CycleInfo(posterior_std=post_std, prior_sigma=sigma, forecast_pos=Z_hat[:, POS],
+                     forecast_mean=Z_hat.mean(axis=0),
+                     spread_gram=whitened_gram(Z_prior, rho, jnp.asarray(ANGLE_MASK)))
