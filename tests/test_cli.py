@@ -144,16 +144,16 @@ def bad_models(tmp_path_factory):
 
 
 def test_bench_prints_rows_beside_native_mujoco(capsys):
-    """``empc-mj bench forecast --json`` on a one-step horizon: one row per E with positive
-    times, ratios taken against native MuJoCo in the same run, and the forecast's horizon error
+    """``empc-mj bench forecast --json`` on a one-step horizon, one E (each E is two more
+    compiles): a row with positive times, ratios taken against native MuJoCo in the same run, and the forecast's horizon error
     against the plant (a 0.25 s RK4 step: well below 1e-4). ``--xla-defaults`` applies to the
     run only; the result transfer ("auto") is the plain one on the CPU; each row names how the
     result was waited for and read there (the CPU blocks; a pageable result is not pinned)."""
     from empc_mj import runtime
-    assert main(["bench", "forecast", "-E", "4", "8", "--horizon", "0.25", "--forecast-dt", "0.25",
+    assert main(["bench", "forecast", "-E", "4", "--horizon", "0.25", "--forecast-dt", "0.25",
                  "--repeats", "1", "--xla-defaults", "--json"]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-    assert [r["ensemble"] for r in rows] == [4, 8]
+    assert [r["ensemble"] for r in rows] == [4]
     for r in rows:
         assert r["steps"] == 1 and r["xla_defaults"] and r["dynamics"] == "lean"
         assert r["transfers"] == "pageable"

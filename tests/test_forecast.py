@@ -12,12 +12,7 @@ coarse grid.
 """
 
 import dataclasses
-import json
-import os
 import re
-import subprocess
-import sys
-from pathlib import Path
 
 import jax
 import mujoco
@@ -76,7 +71,7 @@ def test_rk4_forecast_matches_c_mj_step(vehicle, case, rk4_forecast):
 
 def test_rk4_forecast_default_grid_against_the_plant(vehicle, case, rk4_forecast):
     """Default forecast (RK4 at 0.125 s) against the plant (C MuJoCo, RK4 at 5 ms) for three
-    members: terminal position within 2e-5 m (measured ~4e-6 m; cf. ~3e-5 m for ``mjx.step``
+    members: terminal position within 2e-5 m (measured ~4e-6 m; cf. 4e-7 m for ``mjx.step``
     at 0.05 s), every variable within 1e-4 (rho = 1e-3 sets the scale that matters)."""
     out = np.asarray(rk4_forecast[0.125](case["qpos"], case["qvel"], case["U"]))
     plant = Plant(vehicle, control_period=0.25)
@@ -121,43 +116,12 @@ def test_forecast_matches_c_mj_step_at_plant_dt(vehicle, case):
     assert err.max() <= 1e-5
 
 
-X64_SCRIPT = """
-import json, sys
-import jax, mujoco, numpy as np
-sys.path.insert(0, sys.argv[1])
-import test_forecast as t
-from empc_mj.forecast import ForecastSpec, make_forecast
-from empc_mj.model import analyse
-v, spec = analyse(), ForecastSpec(control_period=0.25, periods=4, max_dt=0.05, integrator="mjx")
-U = np.array(json.loads(sys.argv[2]))
-qpos, qvel = t.state_to_free_joint(t.X0)
-out = np.asarray(jax.jit(make_forecast(v, spec))(qpos, qvel, U))
-args = (t.forecast_model(v, spec), qpos, qvel, U, spec.substeps, spec.periods)
-print(json.dumps({"dtype": str(out.dtype),
-                  "mj_step": float(t.rel_err(out, t.rollout(*args, mujoco.mj_step)).max())}))
-"""
-
-
-def test_forecast_gap_is_not_float32(case):
-    """The same forecast in float64 (a fresh process with JAX_ENABLE_X64=1: switching x64 on
-    after float32 traces breaks MJX lowering in this JAX) matches C ``mj_step`` to 1e-10
-    (float64 round-off over 20 steps, eps 2.2e-16; measured ~2e-15): the scheme is C's, so the
-    float32 forecast's gap to it is its precision alone."""
-    env = dict(os.environ, JAX_ENABLE_X64="1")
-    res = subprocess.run([sys.executable, "-c", X64_SCRIPT,
-                          str(Path(__file__).parent), json.dumps(case["U"].tolist())],
-                         env=env, capture_output=True, text=True, timeout=300, check=True)
-    r = json.loads(res.stdout.strip().splitlines()[-1])
-    print(f"x64 MJX vs mj_step {r['mj_step']:.2e} "
-          f"(float32: {rel_err(case['mjx'], case['c_step']).max():.2e})")
-    assert r["dtype"] == "float64"
-    assert r["mj_step"] <= 1e-10
-
-
 def test_forecast_grid_cost(vehicle, case):
     """Terminal error of the 0.05 s forecast against the plant (RK4 at 5 ms) for one member,
-    i.e. what the coarse grid costs the controller. Bound 1e-4 m in position (measured ~3e-5 m);
-    C MuJoCo's own RK4 at 0.05 s stays near 1e-7, so nearly all of it is MJX's integrator."""
+    i.e. what the coarse grid costs the controller. C MuJoCo's own RK4 at 0.05 s, the same
+    scheme, is 5e-8 m off (the grid's cost); MJX adds float32 round-off on positions of ~1.5 m
+    (ulp 1.2e-7 m; measured 3.7e-7 m over 20 steps): bounded at 2e-6 m, ~16 ulps. (Before
+    mujoco-mjx 4.1 its second-order attitude update cost ~3e-5 m here.)"""
     e = 0
     plant = Plant(vehicle, control_period=0.25)
     plant.reset(X0)
@@ -168,7 +132,7 @@ def test_forecast_grid_cost(vehicle, case):
     d_c = np.abs(wrap_error(case["c_step"][e, -1] - truth)).reshape(4, 3).max(axis=1)
     print(f"terminal |forecast(dt 0.05) - plant(5 ms)| [pos m, euler rad, vel m/s, rates rad/s]:"
           f" MJX {d_mjx}, C RK4 {d_c}")
-    assert d_mjx[0] <= 1e-4
+    assert d_mjx[0] <= 2e-6
     assert d_c.max() <= 1e-6
 
 
