@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
-from .errors import RunDiverged, UserError
+from .errors import RunDiverged, RunInterrupted, UserError
 from .runtime import (TRANSFER_KINDS, enable_compilation_cache, single_threaded_blas,
                       use_cpu_cores)
 
@@ -134,25 +135,34 @@ def _resolve_config(args):
 
 def cmd_run(args) -> int:
     from .runner import execute
+    from .stopping import held_signal, stop_on_signals
     config = _resolve_config(args)
-    result, out = execute(config, out=args.out, progress=not args.quiet)
+    with stop_on_signals():        # SIGTERM and SIGHUP stop a run as Ctrl-C does
+        result, out = execute(config, out=args.out, progress=not args.quiet)
+        late = held_signal()       # one that came while the outputs were written
     print(f"run folder: {out}")
+    if result.status == "interrupted":
+        raise RunInterrupted(result.stop_signal, f"{result.message}; the outputs so far are "
+                                                 f"in {out}")
     if result.status != "ok":
         raise RunDiverged(result.message + f" (outputs so far are in {out})")
+    if late is not None:
+        raise RunInterrupted(late, f"interrupted by {signal.Signals(late).name} after the "
+                                   f"run's end; its outputs are complete in {out}")
     return 0
 
 
 def cmd_figures(args) -> int:
-    from .figures import load_trajectory
     from .runner import draw_figures
     run_dir = Path(args.run_dir)
-    if not (run_dir / "trajectory.npz").is_file() or not (run_dir / "config.json").is_file():
+    if not (run_dir / "config.json").is_file():
         raise UserError(f"{run_dir}: not a run folder (needs config.json and trajectory.npz)")
     from .config import RunConfig
     from .model import analyse
+    from .rowstream import load_run
     config = RunConfig.load(run_dir / "config.json")
-    traj = load_trajectory(run_dir / "trajectory.npz")
-    paths = draw_figures(traj, config, analyse(config.model), run_dir / "figures")
+    traj, note = load_run(run_dir)       # a run that never ended: its streamed rows
+    paths = draw_figures(traj, config, analyse(config.model), run_dir / "figures", note=note)
     print("\n".join(str(p) for p in paths))
     return 0
 
@@ -213,6 +223,9 @@ def main(argv=None) -> int:
     except RunDiverged as exc:
         print(f"empc-mj: run diverged: {exc}", file=sys.stderr)
         return 1
+    except RunInterrupted as exc:
+        print(f"empc-mj: {exc}", file=sys.stderr)
+        return exc.exit_status
     except KeyboardInterrupt:
         print("empc-mj: interrupted", file=sys.stderr)
         return 130

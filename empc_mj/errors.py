@@ -1,4 +1,5 @@
-"""The one exception type the CLI turns into a one-line message and exit status 2."""
+"""The exceptions the CLI turns into one line: bad input (exit 2), a run that diverged (1) or was
+stopped by a signal (128 + its number)."""
 
 
 class UserError(Exception):
@@ -10,3 +11,18 @@ class UserError(Exception):
 
 class RunDiverged(RuntimeError):
     """The closed loop produced a non-finite state or command; data up to that point is kept."""
+
+
+class RunInterrupted(RuntimeError):
+    """A signal (Ctrl-C, SIGTERM, SIGHUP) stopped the run; its outputs so far are written.
+
+    The CLI exits with 128 + the signal's number, as a shell reports a process it stopped.
+    """
+
+    def __init__(self, signum: int, message: str):
+        super().__init__(message)
+        self.signum = int(signum)
+
+    @property
+    def exit_status(self) -> int:
+        return 128 + self.signum

@@ -27,9 +27,17 @@ When the world differs from the model (``world.py``), also:
     /events                          what happened to the world (TextLog), e.g. a rotor failure
 
 A default blueprint (3D world beside the time series) is written into the same file.
+
+The cycles are buffered and sent as columns (``rr.send_columns``, one chunk per entity) at most
+``SEND_EVERY_S`` of wall time apart, then flushed to the file: one log call per value and cycle
+cost a run half its real-time factor, and a killed run's file still holds all but that last
+second (readable without its footer: ``rerun rrd verify --check-footers false``).
 """
 
 from __future__ import annotations
+
+import time
+from collections import defaultdict
 
 import numpy as np
 import rerun as rr
@@ -38,6 +46,7 @@ import rerun.blueprint as rrb
 from .config import RunConfig
 from .model import Vehicle
 from .state import EULER, POS, STATE_NAMES, STATE_UNITS, euler_to_quat
+from .update import weakest_singular
 from .world_settings import WorldSettings
 
 APPLICATION_ID = "empc-mj"
@@ -45,6 +54,7 @@ TIMELINE = "sim_time"
 # Chunks are cut every few seconds of wall time rather than rerun's default 200 ms: a slow
 # cycle would otherwise get one chunk per entity, and chunk overhead would dominate the file.
 BATCHING = rr.ChunkBatcherConfig(flush_tick=5.0)
+SEND_EVERY_S = 1.0     # s of wall time between sends of the buffered columns
 
 _GREY, _BLUE, _GREEN, _ORANGE, _RED = (150, 150, 160), (60, 120, 230), (40, 190, 90), \
     (240, 150, 40), (220, 60, 60)
@@ -95,12 +105,39 @@ def default_blueprint() -> rrb.Blueprint:
         collapse_panels=True)
 
 
+def _path(*parts: str) -> str:
+    """The entity path ``rr.log`` gives a list of parts (each escaped, e.g. an actuator name)."""
+    return "/" + "/".join(rr.escape_entity_path_part(p) for p in parts)
+
+
+class _Rows:
+    """One entity's buffered rows: their times and, per component, each row's value."""
+
+    def __init__(self, archetype, instances: bool):
+        self.archetype, self.instances = archetype, instances
+        self.times: list[float] = []
+        self.values: dict[str, list] = defaultdict(list)
+
+    def add(self, t: float, values: dict) -> None:
+        self.times.append(t)
+        for name, value in values.items():
+            self.values[name].append(value)
+
+    def columns(self):
+        if not self.instances:              # one instance per row (a strip counts as one)
+            return self.archetype.columns(**self.values)
+        lengths = [len(v) for v in next(iter(self.values.values()))]
+        flat = {name: np.concatenate(v) for name, v in self.values.items()}
+        return self.archetype.columns(**flat).partition(lengths)
+
+
 class Recorder:
     """Writes ``path`` while a run is flown: pass ``on_cycle`` to ``simulate()``, then ``close()``
     (or use it as a context manager)."""
 
     def __init__(self, path, vehicle: Vehicle, config: RunConfig, *,
-                 recording_id: str | None = None):
+                 recording_id: str | None = None, send_every_s: float = SEND_EVERY_S,
+                 clock=time.monotonic):
         self.path, self.vehicle, self.config = str(path), vehicle, config
         self.stream = rr.RecordingStream(application_id=APPLICATION_ID,
                                          recording_id=recording_id, batcher_config=BATCHING)
@@ -111,6 +148,12 @@ class Recorder:
         self.skipped = 0          # values not logged because they were not finite
         self._track: list[np.ndarray] = []
         self._closed = False
+        self._pending: dict[str, _Rows] = {}   # entity -> its rows not yet sent
+        self._grams: list[tuple] = []        # (t, spread_gram, directions): solved when sent
+        self.send_every_s, self._clock = send_every_s, clock
+        self._last_send = clock()
+        self._ctrl_paths = [(_path("plots", "ctrl", n), _path("plots", "ctrl", n, "trim"),
+                             _path("plots", "ctrl_spread", n)) for n in vehicle.actuator_names]
         self.world = not WorldSettings.from_config(config).is_identical_twin
         self._log_static()
 
@@ -118,10 +161,18 @@ class Recorder:
     def _log(self, path, *archetypes, static: bool = False) -> None:
         self.stream.log(path, *archetypes, static=static)
 
-    def _scalar(self, path, value) -> None:
+    def _row(self, path: str, t: float, archetype, instances: bool = False, **values) -> None:
+        """Buffer one row of ``path`` at time ``t``: component name -> that row's value (with
+        ``instances``, each value is an array of that row's instances, e.g. points)."""
+        rows = self._pending.get(path)
+        if rows is None:
+            rows = self._pending[path] = _Rows(archetype, instances)
+        rows.add(t, values)
+
+    def _scalar(self, path: str, t: float, value) -> None:
         value = float(value)
         if np.isfinite(value):
-            self._log(path, rr.Scalars(value))
+            self._row(path, t, rr.Scalars, scalars=value)
         else:
             self.skipped += 1
 
@@ -157,6 +208,10 @@ class Recorder:
                       rr.SeriesLines(names=f"{name} goal", colors=_GREEN, widths=1.0),
                       static=True)
         self._log("/plots/error", rr.SeriesLines(names="|p - p_goal|", colors=_RED), static=True)
+        # The styles of the per-cycle points, once: the columns carry positions only.
+        self._log("/world/goal", rr.Points3D.from_fields(radii=0.04, colors=_GREEN), static=True)
+        self._log("/world/ensemble/forecast", rr.Points3D.from_fields(radii=0.01, colors=_ORANGE),
+                  static=True)
         if self.world:
             for name in STATE_NAMES:
                 self._log(f"/plots/state/{name}/measured",
@@ -165,6 +220,9 @@ class Recorder:
             for axis in "xyz":
                 self._log(f"/plots/wind/{axis}", rr.SeriesLines(names=f"wind {axis}"),
                           static=True)
+            self._log("/world/measured", rr.Points3D.from_fields(radii=0.02, colors=_PURPLE),
+                      static=True)
+            self._log("/world/wind", rr.Arrows3D.from_fields(colors=_CYAN), static=True)
 
     # --- per cycle ------------------------------------------------------------------------------
     def on_cycle(self, k, t, state, ctrl, goal, info, schedule, sensed=None) -> None:
@@ -174,57 +232,79 @@ class Recorder:
         state = np.asarray(state, dtype=float)
         ctrl = np.asarray(ctrl, dtype=float)
         goal = np.asarray(goal, dtype=float)
-        self.stream.set_time(TIMELINE, duration=float(t))
+        t = float(t)
 
-        pos = state[POS]
+        pos = state[POS].copy()
         if np.all(np.isfinite(state[:6])):
-            self._log("/world/quad", rr.Transform3D(
-                translation=pos, quaternion=rr.Quaternion(xyzw=attitude_xyzw(state[EULER]))))
-            self._track.append(pos.copy())
+            self._row("/world/quad", t, rr.Transform3D, translation=pos, quaternion=attitude_xyzw(state[EULER]))
+            self._track.append(pos)
         else:
             self.skipped += 1
-        self._log("/world/track", rr.LineStrips3D([np.asarray(self._track).reshape(-1, 3)]))
+        self._row("/world/track", t, rr.LineStrips3D, strips=np.asarray(self._track).reshape(-1, 3))
         if np.all(np.isfinite(goal[POS])):
-            self._log("/world/goal", rr.Points3D([goal[POS]], radii=0.04, colors=_GREEN))
+            self._row("/world/goal", t, rr.Points3D, positions=goal[POS].copy())
         else:
             self.skipped += 1
         if k % self.config.record_every == 0:
             members = np.asarray(info.forecast_pos, dtype=float).reshape(-1, 3)
             finite = np.all(np.isfinite(members), axis=1)
             self.skipped += int((~finite).sum())
-            self._log("/world/ensemble/forecast",
-                      rr.Points3D(members[finite], radii=0.01, colors=_ORANGE))
+            self._row("/world/ensemble/forecast", t, rr.Points3D, instances=True,
+                      positions=members[finite])
 
         post_std = np.asarray(info.posterior_std, dtype=float)
-        for i, name in enumerate(self.vehicle.actuator_names):
-            self._scalar(["plots", "ctrl", name], ctrl[i])
-            self._scalar(["plots", "ctrl", name, "trim"], self.vehicle.trim[i])
-            self._scalar(["plots", "ctrl_spread", name], post_std[i])
-        self._scalar("/plots/ctrl_spread/prior_sigma", np.asarray(info.prior_sigma))
-        self._scalar("/plots/gain_health/weakest_singular", np.asarray(info.weakest_singular))
+        for i, (command, trim, spread) in enumerate(self._ctrl_paths):
+            self._scalar(command, t, ctrl[i])
+            self._scalar(trim, t, self.vehicle.trim[i])
+            self._scalar(spread, t, post_std[i])
+        self._scalar("/plots/ctrl_spread/prior_sigma", t, np.asarray(info.prior_sigma))
+        if info.spread_gram is not None and info.directions is not None:
+            self._grams.append((t, info.spread_gram, info.directions))
         for i, name in enumerate(STATE_NAMES):
-            self._scalar(f"/plots/state/{name}/value", state[i])
-            self._scalar(f"/plots/state/{name}/goal", goal[i])
-        self._scalar("/plots/error", np.linalg.norm(state[POS] - goal[POS]))
+            self._scalar(f"/plots/state/{name}/value", t, state[i])
+            self._scalar(f"/plots/state/{name}/goal", t, goal[i])
+        self._scalar("/plots/error", t, np.linalg.norm(state[POS] - goal[POS]))
         if self.world and sensed is not None:
-            self._log_world(state, sensed)
+            self._log_world(t, state, sensed)
+        if self._clock() - self._last_send >= self.send_every_s:
+            self.flush()
 
-    def _log_world(self, state, sensed) -> None:
+    def _log_world(self, t, state, sensed) -> None:
         measured = np.asarray(sensed.measured, dtype=float)
         air = np.asarray(sensed.air_velocity, dtype=float)
         if np.all(np.isfinite(measured[POS])):
-            self._log("/world/measured", rr.Points3D([measured[POS]], radii=0.02,
-                                                     colors=_PURPLE))
+            self._row("/world/measured", t, rr.Points3D, positions=measured[POS].copy())
         if np.all(np.isfinite(air)) and np.all(np.isfinite(state[POS])):
-            self._log("/world/wind", rr.Arrows3D(origins=[state[POS]],
-                                                 vectors=[WIND_ARROW_S * air], colors=_CYAN))
+            self._row("/world/wind", t, rr.Arrows3D, origins=state[POS].copy(),
+                      vectors=WIND_ARROW_S * air)
         for i, name in enumerate(STATE_NAMES):
-            self._scalar(f"/plots/state/{name}/measured", measured[i])
+            self._scalar(f"/plots/state/{name}/measured", t, measured[i])
         for i, axis in enumerate("xyz"):
-            self._scalar(f"/plots/wind/{axis}", air[i])
-        for t_event, text in sensed.events:
+            self._scalar(f"/plots/wind/{axis}", t, air[i])
+        for t_event, text in sensed.events:       # rare: logged at once
             self.stream.set_time(TIMELINE, duration=float(t_event))
             self._log("/events", rr.TextLog(text, level=rr.TextLogLevel.WARN))
+
+    def _solve_gain_health(self) -> None:
+        """The buffered Gram matrices' weakest singular values, one batched solve per k."""
+        by_k: dict[int, list] = defaultdict(list)
+        for t, gram, k in self._grams:
+            by_k[int(k)].append((t, gram))
+        for k, rows in by_k.items():
+            values = weakest_singular(np.stack([g for _, g in rows]), k)
+            for (t, _), value in zip(rows, np.atleast_1d(values)):
+                self._scalar("/plots/gain_health/weakest_singular", t, value)
+        self._grams = []
+
+    def flush(self) -> None:
+        """Send the buffered rows as columns and wait until they are in the file."""
+        self._solve_gain_health()
+        for path, rows in self._pending.items():
+            self.stream.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=rows.times)],
+                                     columns=rows.columns())
+        self._pending = {}
+        self.stream.flush()
+        self._last_send = self._clock()
 
     # --- lifetime -------------------------------------------------------------------------------
     def close(self) -> None:
@@ -232,7 +312,7 @@ class Recorder:
         if self._closed:
             return
         self._closed = True
-        self.stream.flush()
+        self.flush()
         self.stream.disconnect()
 
     def __enter__(self) -> "Recorder":

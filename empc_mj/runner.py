@@ -1,7 +1,8 @@
 """Execute a run end to end: folder, config, closed loop with progress and recording, outputs.
 
-Outputs already produced are never lost: config.json is written before the loop, and the rows
-flown so far are written even when the loop diverges or is interrupted.
+Outputs already produced are never lost: config.json is written before the loop, the rows stream
+to rows/ while it flies (rowstream.py), and the rows flown so far are written even when the loop
+diverges or is interrupted (by Ctrl-C, SIGTERM or SIGHUP: stopping.py).
 """
 
 from __future__ import annotations
@@ -14,20 +15,25 @@ import numpy as np
 from tqdm import tqdm
 
 from .config import RunConfig
+from .memory import check_memory, out_of_memory_as_user_error
 from .controllers import build_controller
 from .forecast import mjx_overrides
 from .metrics import compute_metrics
 from .model import analyse
+from .rowstream import RowStream, status_note
 from .runio import new_run_dir, write_config, write_json
 from .simulate import RunResult, simulate
+from .stopping import deferred
 from .world import build_world
 
 
-def draw_figures(traj, config: RunConfig, vehicle, out_dir: Path) -> list[Path]:
+def draw_figures(traj, config: RunConfig, vehicle, out_dir: Path, note: str = "") -> list[Path]:
+    """The run's figures; ``note`` (e.g. "interrupted up to t = 3.00 s") goes in every title."""
     from .figures import make_figures
     if isinstance(traj, dict):
         traj = SimpleNamespace(**traj)
-    return make_figures(traj, out_dir, title=f"{config.scenario} — {vehicle.name}",
+    title = f"{config.scenario} — {vehicle.name}" + (f" [{note}]" if note else "")
+    return make_figures(traj, out_dir, title=title,
                         trim=vehicle.trim, actuator_names=vehicle.actuator_names,
                         waypoints=np.asarray(config.waypoints) if len(config.waypoints) > 1
                         else None)
@@ -36,6 +42,7 @@ def draw_figures(traj, config: RunConfig, vehicle, out_dir: Path) -> list[Path]:
 def execute(config: RunConfig, out: str | None = None, progress: bool = True,
             announce=print) -> tuple[RunResult, Path]:
     vehicle = analyse(config.model)
+    check_memory(config, vehicle)                   # an ensemble that cannot fit, before compiling
     world = build_world(config, vehicle)            # bad world settings fail here, early
     controller = build_controller(config, vehicle)   # fails on what MJX cannot handle, early
     run_dir = new_run_dir(config, out)
@@ -45,6 +52,7 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
     for note in mjx_overrides(copy.copy(vehicle.model)):
         announce(note)
 
+    rows = RowStream(run_dir, vehicle)
     recorder = None
     if config.record:
         from .record import Recorder
@@ -53,32 +61,40 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
                desc=f"{config.scenario} E={config.ensemble}")
 
     def on_cycle(k, t, state, ctrl, goal, info, schedule, sensed):
-        if recorder is not None:
-            recorder.on_cycle(k, t, state, ctrl, goal, info, schedule, sensed)
+        with deferred():             # a signal lands after the cycle's rows are handed over
+            rows.add(k, t, state, ctrl, goal, info, schedule, sensed)
+            if recorder is not None:
+                recorder.on_cycle(k, t, state, ctrl, goal, info, schedule, sensed)
         if k % 8 == 0:
             bar.set_postfix(t=f"{t:.1f}s", pos_err=f"{np.linalg.norm(state[:3] - goal[:3]):.3g}m",
                             refresh=False)
         bar.update(1)
 
     try:
-        result = simulate(config, on_cycle=on_cycle, vehicle=vehicle, controller=controller,
-                          world=world)
+        with out_of_memory_as_user_error(config):
+            result = simulate(config, on_cycle=on_cycle, vehicle=vehicle, controller=controller,
+                              world=world)
     finally:
         bar.close()
+        rows.close()
         if recorder is not None:
             recorder.close()
 
     result.trajectory.save(run_dir / "trajectory.npz")
+    rows.remove()                        # trajectory.npz holds every row the parts held
     metrics = compute_metrics(result.trajectory, config, wall_time_s=result.wall_time_s,
                               waypoints_reached=result.waypoints_reached, trim=vehicle.trim)
     metrics["status"] = result.status
+    if result.status != "ok":
+        metrics["stopped"] = result.message
     metrics["compile_time_s"] = result.compile_time_s
     metrics["events"] = [{"t": t, "text": text} for t, text in result.events]
     for t, text in result.events:
         announce(f"t = {t:.3f} s: {text}")
     write_json(run_dir / "metrics.json", metrics)
     if config.figures and len(result.trajectory.t):
-        draw_figures(result.trajectory, config, vehicle, run_dir / "figures")
+        draw_figures(result.trajectory, config, vehicle, run_dir / "figures",
+                     note=status_note(result.status, result.trajectory))
     announce(summary(metrics))
     return result, run_dir
 

@@ -9,6 +9,7 @@ callback (the recorder, a progress bar) sees each cycle's results after they lea
 
 from __future__ import annotations
 
+import signal
 import time
 from dataclasses import dataclass, field
 from typing import Callable, NamedTuple
@@ -21,6 +22,7 @@ from .controllers import build_controller
 from .goals import GoalSchedule
 from .model import Vehicle, analyse
 from .state import state_to_free_joint
+from .stopping import interruptible
 from .update import weakest_singular
 from .world import World, build_world
 
@@ -41,7 +43,14 @@ class Trajectory:
     wind: np.ndarray       # (K, 3) m/s, the air velocity at the vehicle at t (world frame)
 
     def save(self, path) -> None:
-        np.savez(path, **self.__dict__)
+        """Write ``path`` whole or not at all (a temporary file beside it, then a rename)."""
+        from .runio import replace_atomically
+        replace_atomically(path, lambda f: np.savez(f, **self.__dict__))
+
+
+# A cycle's row as ``simulate`` keeps it: these columns, then the cycle's spread_gram.
+ROW_NAMES = ("t", "state", "ctrl", "ctrl_std", "goal", "prior_sigma", "waypoint_index",
+             "measured", "wind")
 
 
 @dataclass
@@ -53,6 +62,7 @@ class RunResult:
     compile_time_s: float = 0.0              # first call of the cycle (compile or cache load)
     status: str = "ok"                       # "ok", "diverged" or "interrupted"
     message: str = ""
+    stop_signal: int | None = None           # the signal an interrupted run stopped on
     waypoints_reached: int = 0
     events: list = field(default_factory=list)   # (t, text): what happened to the world
 
@@ -96,61 +106,69 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
     cstate = controller.init()
     base_key = jax.random.key(config.seed)
     K, nu = config.cycles, vehicle.nu
-    rows = {name: [] for name in Trajectory.__dataclass_fields__}
-    grams = []   # each cycle's spread_gram: weakest_singular is solved from them after the loop
-    status, message, t, seen = "ok", "", 0.0, 0
-    # Compile (or load from the persistent cache) outside the timed loop: the cycle is pure, so
-    # a call on the initial state changes nothing.
-    start = time.perf_counter()
-    qpos0, qvel0 = ((plant.qpos, plant.qvel) if exact_view
-                    else controller_coordinates(vehicle, config.initial_state))
-    controller.step(cstate, qpos0, qvel0, np.asarray(config.waypoints[0]), base_key)
-    compile_s = time.perf_counter() - start
-    start = time.perf_counter()
+    # One tuple per cycle (ROW_NAMES, then the spread_gram), appended in one step: a stop (a
+    # signal) never leaves columns of different lengths. weakest_singular is solved at the end.
+    cycle_rows = []
+    status, message, t, seen, stop_signal = "ok", "", 0.0, 0, None
+    compile_s, start, flying = 0.0, time.perf_counter(), False
     try:
-        for k in range(K):
-            t = k * config.control_period
-            x = plant.state()
-            if not np.all(np.isfinite(x)):
-                status, message = "diverged", f"plant state became non-finite at t = {t:.3f} s"
-                break
-            y = x if exact_view else world.measure(k)
-            schedule.update(y)                  # the flight plan runs on what the vehicle knows
-            goal = schedule.goal.copy()
-            qpos, qvel = ((plant.qpos, plant.qvel) if exact_view
-                          else controller_coordinates(vehicle, y))
-            ctrl, cstate, info = controller.step(cstate, qpos, qvel, goal,
-                                                 base_key, k)     # fold_in(base_key, k) inside
-            if not np.all(np.isfinite(ctrl)):
-                status, message = "diverged", f"non-finite command at t = {t:.3f} s"
-                break
-            for name, value in (("t", t), ("state", x), ("ctrl", ctrl),
-                                ("ctrl_std", info.posterior_std),
-                                ("goal", goal), ("prior_sigma", float(info.prior_sigma)),
-                                ("waypoint_index", schedule.index), ("measured", y),
-                                ("wind", world.air_velocity.copy())):
-                rows[name].append(value)
-            grams.append(info.spread_gram)
-            if on_cycle is not None:
-                on_cycle(k, t, x, ctrl, goal, info, schedule,
-                         Sensed(y, world.air_velocity, world.events[seen:]))
-            seen = len(world.events)
-            world.step(ctrl)
-    except KeyboardInterrupt:
-        status, message = "interrupted", f"interrupted at t = {t:.3f} s"
+        with interruptible():
+            # Compile (or load from the persistent cache) outside the timed loop: the cycle is
+            # pure, so a call on the initial state changes nothing.
+            qpos0, qvel0 = ((plant.qpos, plant.qvel) if exact_view
+                            else controller_coordinates(vehicle, config.initial_state))
+            controller.step(cstate, qpos0, qvel0, np.asarray(config.waypoints[0]), base_key)
+            compile_s = time.perf_counter() - start
+            start, flying = time.perf_counter(), True
+            for k in range(K):
+                t = k * config.control_period
+                x = plant.state()
+                if not np.all(np.isfinite(x)):
+                    status, message = "diverged", f"plant state became non-finite at t = {t:.3f} s"
+                    break
+                y = x if exact_view else world.measure(k)
+                schedule.update(y)              # the flight plan runs on what the vehicle knows
+                goal = schedule.goal.copy()
+                qpos, qvel = ((plant.qpos, plant.qvel) if exact_view
+                              else controller_coordinates(vehicle, y))
+                ctrl, cstate, info = controller.step(cstate, qpos, qvel, goal,
+                                                     base_key, k)  # fold_in(base_key, k) inside
+                if not np.all(np.isfinite(ctrl)):
+                    status, message = "diverged", f"non-finite command at t = {t:.3f} s"
+                    break
+                cycle_rows.append((t, x, ctrl, info.posterior_std, goal, float(info.prior_sigma),
+                                   schedule.index, y, world.air_velocity.copy(),
+                                   info.spread_gram))
+                if on_cycle is not None:
+                    on_cycle(k, t, x, ctrl, goal, info, schedule,
+                             Sensed(y, world.air_velocity, world.events[seen:]))
+                seen = len(world.events)
+                world.step(ctrl)
+    except KeyboardInterrupt as exc:
+        stop_signal = getattr(exc, "signum", signal.SIGINT)
+        status = "interrupted"
+        message = f"interrupted by {signal.Signals(stop_signal).name} at t = {t:.3f} s"
+    traj = rows_to_trajectory(cycle_rows, nu, vehicle)
+    wall = time.perf_counter() - start if flying else 0.0
+    return RunResult(config=config, vehicle=vehicle, trajectory=traj, wall_time_s=wall,
+                     compile_time_s=compile_s, status=status, message=message,
+                     stop_signal=stop_signal, waypoints_reached=schedule.reached,
+                     events=list(world.events))
+
+
+def rows_to_trajectory(cycle_rows, nu: int, vehicle: Vehicle) -> Trajectory:
+    """The per-cycle tuples (``ROW_NAMES``, then the spread_gram) as a ``Trajectory``."""
+    columns = {n: [row[i] for row in cycle_rows] for i, n in enumerate(ROW_NAMES)}
+    grams = [row[len(ROW_NAMES)] for row in cycle_rows]
     # The diagnostic off the command path: one batched solve. A controller that gives no Gram
     # matrix (a custom one passed in) gets NaN, not an error that would lose the run's rows.
     if grams and all(g is not None for g in grams):
-        k = vehicle.perturbation.shape[1]
-        rows["weakest_singular"] = list(weakest_singular(np.stack(grams), k))
+        columns["weakest_singular"] = list(weakest_singular(np.stack(grams),
+                                                            vehicle.perturbation.shape[1]))
     else:
-        rows["weakest_singular"] = [np.nan] * len(grams)
-    wall = time.perf_counter() - start
+        columns["weakest_singular"] = [np.nan] * len(grams)
     empty = {"state": (0, 12), "ctrl": (0, nu), "ctrl_std": (0, nu), "goal": (0, 12),
              "measured": (0, 12), "wind": (0, 3)}
-    traj = Trajectory(**{n: np.asarray(v, dtype=int if n == "waypoint_index" else float)
-                         if v else np.zeros(empty.get(n, (0,)))
-                         for n, v in rows.items()})
-    return RunResult(config=config, vehicle=vehicle, trajectory=traj, wall_time_s=wall,
-                     compile_time_s=compile_s, status=status, message=message,
-                     waypoints_reached=schedule.reached, events=list(world.events))
+    return Trajectory(**{n: np.asarray(columns[n], dtype=int if n == "waypoint_index" else float)
+                         if columns[n] else np.zeros(empty.get(n, (0,)))
+                         for n in Trajectory.__dataclass_fields__})

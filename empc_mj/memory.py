@@ -1,0 +1,105 @@
+"""Will the run fit in memory? An estimate before the compile, and XLA's out-of-memory error
+caught: either way one line that names E and the memory, instead of minutes of compiling and a
+traceback.
+
+The estimate is calibrated on the CPU backend (quadrotor, rk4; peak resident memory of a
+two-cycle run; see ``MEMBER_BYTES``): a fixed part for the compiler and the runtime, plus per
+member a multiple of the forecast's kept states (outputs x 12 float32), which the members' MJX
+data (in batches of ``forecast.CPU_BATCH`` on the CPU) and the update's work arrays scale with.
+It errs high, so that what it refuses would not have fitted; what it lets through and still
+does not fit is caught by ``out_of_memory_as_user_error``.
+"""
+
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+
+from .errors import UserError
+
+FIXED_BYTES = 1.5e9           # compiler, runtime and the process itself (peak ~1.2 GB measured)
+MEMBER_BYTES = 1000.0         # per member: fixed part (prior, keys, update), bytes
+STATE_COPIES = 6.0            # per member: copies of the kept states (outputs x 12 float32)
+GIB = 2.0 ** 30
+
+
+def ensemble_bytes(config) -> float:
+    """The part of a run's peak memory that grows with its ensemble, bytes (an over-estimate)."""
+    from .forecast import ForecastSpec
+    spec = ForecastSpec(config.control_period, config.horizon_steps, config.forecast_max_dt,
+                        integrator=config.forecast_integrator)
+    return config.ensemble * (MEMBER_BYTES + STATE_COPIES * spec.outputs * 12 * 4)
+
+
+def available_bytes() -> tuple[float, str]:
+    """Memory a run may use now and where that figure comes from: the device's limit on an
+    accelerator; on the CPU the host's available memory (or a cgroup's limit, if lower)."""
+    import jax
+    device = jax.devices()[0]
+    if device.platform != "cpu":
+        stats = device.memory_stats() or {}
+        if stats.get("bytes_limit"):
+            return float(stats["bytes_limit"]), f"{device.device_kind} memory"
+    candidates = [(_meminfo_available(), "available memory")]
+    if hasattr(os, "sysconf") and "SC_PHYS_PAGES" in os.sysconf_names:
+        candidates.append((os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"),
+                           "physical memory"))
+    candidates.append((_cgroup_free(), "memory left under the cgroup's limit"))
+    known = [(b, what) for b, what in candidates if b is not None]
+    return min(known) if known else (float("inf"), "unknown memory")
+
+
+def check_memory(config, vehicle=None) -> None:
+    """UserError (one line) if ``config``'s ensemble and horizon cannot fit. Only an ensemble
+    whose own part outweighs the fixed one is refused: a small run is never turned away on a
+    machine short of memory for other reasons (the error catch is there for it)."""
+    grows = ensemble_bytes(config)
+    if grows <= FIXED_BYTES:
+        return
+    need = FIXED_BYTES + grows
+    have, what = available_bytes()
+    if need > have:
+        raise UserError(f"ensemble E = {config.ensemble} with a horizon of "
+                        f"{config.horizon_steps} periods needs about {need / GIB:.1f} GiB, more "
+                        f"than the {have / GIB:.1f} GiB of {what}; lower --ensemble")
+
+
+@contextmanager
+def out_of_memory_as_user_error(config):
+    """XLA's RESOURCE_EXHAUSTED (or a host MemoryError) inside the block -> one-line UserError."""
+    try:
+        yield
+    except MemoryError:
+        raise UserError(f"ensemble E = {config.ensemble}: out of host memory; lower "
+                        f"--ensemble") from None
+    except RuntimeError as exc:     # jax.errors.JaxRuntimeError is one
+        text = str(exc)
+        if "RESOURCE_EXHAUSTED" not in text:
+            raise
+        detail = text.split("\n", 1)[0].strip()
+        have, what = available_bytes()
+        raise UserError(f"ensemble E = {config.ensemble} does not fit in memory ({detail}; "
+                        f"{have / GIB:.1f} GiB of {what}); lower --ensemble") from None
+
+
+def _meminfo_available() -> float | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def _cgroup_free() -> float | None:
+    try:
+        with open("/sys/fs/cgroup/memory.max") as f:
+            limit = f.read().strip()
+        if limit == "max":
+            return None
+        with open("/sys/fs/cgroup/memory.current") as f:
+            return float(limit) - float(f.read().strip())
+    except (OSError, ValueError):
+        return None
