@@ -32,16 +32,21 @@ SHORT = ["--ensemble", "16", "-q"]
 
 def start_run(out: Path, *extra) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "empc_mj.cli", "run", "waypoints", *SHORT,
-                             "--duration", "60", "--out", str(out), *extra],
+                             "--duration", "1000", "--out", str(out), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def wait_for_part(out: Path, proc: subprocess.Popen, n: int = 2, timeout: float = 120.0):
-    """Until the run has streamed ``n`` parts of rows (it is flying), or fail."""
-    deadline = time.monotonic() + timeout
-    while not (out / "rows" / f"part-{n:05d}.npz").is_file():
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, "the run streamed no rows"
+def stop_when_streaming(runs: dict, n: int = 3, timeout: float = 180.0) -> None:
+    """Send each run {name: (folder, process, signal)} its signal once it has streamed ``n``
+    parts of rows (it is flying), or fail."""
+    deadline, waiting = time.monotonic() + timeout, dict(runs)
+    while waiting:
+        for name, (out, proc, signum) in list(waiting.items()):
+            assert proc.poll() is None, proc.communicate()
+            if (out / "rows" / f"part-{n:05d}.npz").is_file():
+                proc.send_signal(signum)
+                del waiting[name]
+        assert time.monotonic() < deadline, f"no rows streamed from {sorted(waiting)}"
         time.sleep(0.05)
 
 
@@ -51,15 +56,31 @@ def rrd_verify(path: Path, *flags) -> subprocess.CompletedProcess:
                           text=True)
 
 
+@pytest.fixture(scope="module")
+def stopped_runs(tmp_path_factory):
+    """Two runs flown side by side (their start-up and compile overlap): one sent SIGTERM, one
+    SIGKILL, each once it has streamed a few parts of rows. {name: (folder, returncode, err)}."""
+    base = tmp_path_factory.mktemp("stopped")
+    runs = {"terminated": (signal.SIGTERM, ()), "killed": (signal.SIGKILL, ("--record-every", "4"))}
+    procs = {name: (base / name, start_run(base / name, *extra), signum)
+             for name, (signum, extra) in runs.items()}
+    try:
+        stop_when_streaming(procs)
+        errs = {name: proc.communicate(timeout=120)[1] for name, (_, proc, _) in procs.items()}
+        results = {name: (out, proc.returncode, errs[name])
+                   for name, (out, proc, _) in procs.items()}
+    finally:
+        for _, proc, _ in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+    return results
+
+
 # --- termination signals ------------------------------------------------------------------------
 
-def test_sigterm_writes_every_output_and_exits_143(tmp_path):
-    out = tmp_path / "terminated"
-    proc = start_run(out)
-    wait_for_part(out, proc)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 128 + signal.SIGTERM, err
+def test_sigterm_writes_every_output_and_exits_143(stopped_runs):
+    out, code, err = stopped_runs["terminated"]
+    assert code == 128 + signal.SIGTERM, err
     last = err.strip().splitlines()[-1]
     assert last.startswith("empc-mj: interrupted by SIGTERM at t = ") and str(out) in last, err
     m = json.loads((out / "metrics.json").read_text())
@@ -118,12 +139,10 @@ def test_a_signal_while_outputs_are_written_is_held_not_raised():
 
 # --- a hard kill ------------------------------------------------------------------------------
 
-def test_sigkill_leaves_rows_the_figures_and_a_readable_recording(tmp_path, monkeypatch):
-    out = tmp_path / "killed"
-    proc = start_run(out, "--record-every", "4")
-    wait_for_part(out, proc, n=3)
-    proc.kill()
-    proc.communicate(timeout=60)
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_sigkill_leaves_rows_the_figures_and_a_readable_recording(stopped_runs, monkeypatch):
+    out, code, _ = stopped_runs["killed"]
+    assert code == -signal.SIGKILL
     assert not (out / "trajectory.npz").exists() and not (out / "metrics.json").exists()
     json.loads((out / "config.json").read_text())      # whole: written atomically
     rows = read_parts(out)
