@@ -2,12 +2,14 @@
 caught: either way one line that names E and the memory, instead of minutes of compiling and a
 traceback.
 
-The estimate is calibrated on the CPU backend (quadrotor, rk4; peak resident memory of a
-two-cycle run; see ``MEMBER_BYTES``): a fixed part for the compiler and the runtime, plus per
-member a multiple of the forecast's kept states (outputs x 12 float32), which the members' MJX
-data (in batches of ``forecast.CPU_BATCH`` on the CPU) and the update's work arrays scale with.
-It errs high, so that what it refuses would not have fitted; what it lets through and still
-does not fit is caught by ``out_of_memory_as_user_error``.
+The estimate is calibrated on the CPU backend: the peak resident memory of a two-cycle
+Experiment 1 (quadrotor, rk4, 4 kept states) was 1.17, 1.19 and 1.81 GB at E = 2e4, 8e4 and 1e6,
+i.e. ~0.8 GB of compiler and runtime plus ~650 bytes a member (the members' MJX data lives in
+batches of ``forecast.CPU_BATCH``, so per member only the prior, the kept states and the
+update's work arrays remain). The model, a fixed part plus per member a constant and copies of
+the kept states (outputs x 12 float32), gives 976 bytes there: ~1.5 x, so that what it refuses
+would not have fitted; what it lets through and still does not fit is caught by
+``out_of_memory_as_user_error``.
 """
 
 from __future__ import annotations
@@ -17,9 +19,9 @@ from contextlib import contextmanager
 
 from .errors import UserError
 
-FIXED_BYTES = 1.5e9           # compiler, runtime and the process itself (peak ~1.2 GB measured)
-MEMBER_BYTES = 1000.0         # per member: fixed part (prior, keys, update), bytes
-STATE_COPIES = 6.0            # per member: copies of the kept states (outputs x 12 float32)
+FIXED_BYTES = 1.0e9           # compiler and runtime beyond the process at the check (~0.8 GB)
+MEMBER_BYTES = 400.0          # per member: the prior, keys and the update's vectors, bytes
+STATE_COPIES = 3.0            # per member: copies of the kept states (outputs x 12 float32)
 GIB = 2.0 ** 30
 
 
@@ -49,7 +51,7 @@ def available_bytes() -> tuple[float, str]:
     return min(known) if known else (float("inf"), "unknown memory")
 
 
-def check_memory(config, vehicle=None) -> None:
+def check_memory(config) -> None:
     """UserError (one line) if ``config``'s ensemble and horizon cannot fit. Only an ensemble
     whose own part outweighs the fixed one is refused: a small run is never turned away on a
     machine short of memory for other reasons (the error catch is there for it)."""

@@ -258,3 +258,38 @@ def test_runs_started_in_the_same_second_get_distinct_folders(tmp_path, monkeypa
     assert [f.name for f in folders] == ["climb-20260101-120000", "climb-20260101-120000-2",
                                          "climb-20260101-120000-3"]
     assert all(f.is_dir() for f in folders)
+
+
+# --- the recording's cost -----------------------------------------------------------------------
+
+def test_the_recorder_sends_columns_a_second_apart_not_a_log_call_per_value(tmp_path):
+    """Per-cycle values are buffered: no log call per value and cycle (what cost Experiment 1
+    half its real-time factor), one ``send_columns`` per entity once a second has passed."""
+    from empc_mj.controller import CycleInfo
+    from empc_mj.goals import GoalSchedule
+    from empc_mj.model import analyse
+    from empc_mj.record import Recorder
+    from empc_mj.scenarios import default_config
+    cfg = default_config("climb").replace(record_every=2)
+    vehicle = analyse(cfg.model)
+    schedule = GoalSchedule(cfg.waypoints, cfg.switch_mae)
+    now, calls = [0.0], {"log": 0, "send_columns": 0}
+    rec = Recorder(tmp_path / "r.rrd", vehicle, cfg, clock=lambda: now[0])
+    for name in calls:
+        def counted(*a, _call=getattr(rec.stream, name), _name=name, **kw):
+            calls[_name] += 1
+            return _call(*a, **kw)
+        setattr(rec.stream, name, counted)
+    info = CycleInfo(posterior_std=np.full(4, 0.01), prior_sigma=np.array(0.01),
+                     forecast_pos=np.zeros((5, 3)), forecast_mean=np.zeros(12),
+                     spread_gram=9.0 * np.eye(12), directions=4)
+    for k in range(6):
+        now[0] = 0.15 * k
+        rec.on_cycle(k, 0.25 * k, np.zeros(12), vehicle.trim.copy(), schedule.goal, info,
+                     schedule)
+    assert calls == {"log": 0, "send_columns": 0}
+    now[0] = 1.0
+    rec.on_cycle(6, 1.5, np.zeros(12), vehicle.trim.copy(), schedule.goal, info, schedule)
+    entities = 4 + 3 * vehicle.nu + 2 + 2 * 12 + 1    # quad, track, goal, forecast; the plots
+    assert calls == {"log": 0, "send_columns": entities}
+    rec.close()
