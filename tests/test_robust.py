@@ -110,7 +110,7 @@ def test_sighup_and_sigint_stop_an_in_process_run_and_handlers_come_back(tmp_pat
             os.kill(os.getpid(), signum)
         sender = threading.Thread(target=send)
         sender.start()
-        code = main(["run", "climb", *SHORT, "--duration", "100", "--no-record",
+        code = main(["run", "climb", *SHORT, "--duration", "1000", "--no-record",
                      "--no-figures", "--out", str(out)])
         sender.join()
         assert code == 128 + signum
