@@ -41,8 +41,8 @@ def draw_figures(traj, config: RunConfig, vehicle, out_dir: Path, note: str = ""
 
 def execute(config: RunConfig, out: str | None = None, progress: bool = True,
             announce=print) -> tuple[RunResult, Path]:
-    vehicle = analyse(config.model)
     check_memory(config)                            # an ensemble that cannot fit, before compiling
+    vehicle = analyse(config.model)
     world = build_world(config, vehicle)            # bad world settings fail here, early
     controller = build_controller(config, vehicle)   # fails on what MJX cannot handle, early
     run_dir = new_run_dir(config, out)
