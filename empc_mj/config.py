@@ -57,6 +57,12 @@ class RunConfig:
     sensor_noise: dict | str | None = None   # sigma per group {"position", ...} or "px4"
     latency: float = 0.0                  # s, the age of the measurement the controller sees
     rotor_failure: dict | None = None     # {"rotor": i, "time": s, "efficiency": 0..1}
+    # The estimator (estimation_settings.py): what the controller plans from.
+    estimator: str = "none"               # "none": the measurement; "enkf": the ensemble filter
+    estimate: tuple[str, ...] = ("wrench",)   # parameters augmented to the state (enkf)
+    observe: str = "state"                # "state" or "pose": what the filter is given
+    obs_noise: dict | float | None = None  # the filter's R per group where the sensor has none
+    estimator_options: dict = field(default_factory=dict)   # spreads, rates, ensemble, ...
     record: bool = True                   # write recording.rrd
     record_every: int = 1                 # log the ensemble forecast every k-th cycle
     figures: bool = True                  # write figures/ (matplotlib, headless)
@@ -119,6 +125,8 @@ class RunConfig:
             bad(f"record_every must be an integer >= 1, got {self.record_every!r}")
         from .world_settings import WorldSettings
         WorldSettings.from_config(self)            # one line on a bad world setting
+        from .estimation_settings import EstimationSettings
+        EstimationSettings.from_config(self)       # ... and on a bad estimator setting
         return self
 
     # --- JSON ----------------------------------------------------------------------------------
@@ -165,7 +173,18 @@ def _coerce(key: str, value):
         return tuple(float(x) for x in value)
     if key == "waypoints":
         return tuple(tuple(float(x) for x in w) for w in value)
-    if key == "controller_options":
+    if key == "estimate":
+        if isinstance(value, str):
+            return (value,)
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise TypeError(key)
+        return tuple(value)
+    if key == "obs_noise":
+        if value is None or (isinstance(value, (dict, int, float))
+                             and not isinstance(value, bool)):
+            return value
+        raise TypeError(key)
+    if key in ("controller_options", "estimator_options"):
         if not isinstance(value, dict):
             raise TypeError(key)
         return dict(value)

@@ -64,13 +64,13 @@ class EMPC(SamplingController):
         p = self.params
         mask = jnp.asarray(ANGLE_MASK)
 
-        def cycle(state: ControllerState, qpos, qvel, goal, key):
+        def cycle(state: ControllerState, qpos, qvel, goal, key, phys=None):
             k_prior, k_goal = jax.random.split(key)
             # sample: the first guess around the last command, in the vehicle's wrench basis
             U = sample_prior(k_prior, state.center, state.sigma, sh.P, p.ensemble, sh.lo,
                              sh.hi)                                           # (E, nu)
             # forecast: every member's command held over the horizon
-            Z_hat = sh.forecast(qpos, qvel, U)[:, -1, :]                      # (E, 12)
+            Z_hat = sh.forecast(qpos, qvel, U, phys)[:, -1, :]                # (E, 12)
             goal = jnp.asarray(goal, U.dtype)
             # update: the ensemble Kalman analysis toward the goal
             U_post = empc_update(U, Z_hat, goal, sh.rho, angle_mask=mask, key=k_goal,

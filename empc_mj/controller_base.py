@@ -26,6 +26,8 @@ import numpy as np
 
 from .cycle_call import CycleInfo, jit_cycle
 from .errors import UserError
+from .estimating import estimating_cycle, initial_state
+from .estimation_settings import EstimationSettings
 from .forecast import ForecastSpec, make_forecast
 from .model import Vehicle
 from .runtime import DEFAULT_OPTIONS, RuntimeOptions
@@ -144,18 +146,33 @@ _CACHE: dict = {}   # (controller, vehicle, spec, params, run settings) -> the c
 
 class SamplingController:
     """Base of every controller: the interface around a subclass's ``build_cycle(shared)``,
-    which returns ``cycle(state, qpos, qvel, goal, key) -> (ctrl, new_state, CycleInfo)``."""
+    which returns ``cycle(state, qpos, qvel, goal, key, phys=None) -> (ctrl, new_state,
+    CycleInfo)``; with ``estimation`` (an ``EstimationSettings`` that is on) the ensemble
+    filter runs first in the same call and the cycle plans from its posterior
+    (``estimating``)."""
 
     name = "base"
     params_type = ControllerParams
 
     def __init__(self, vehicle: Vehicle, spec: ForecastSpec, params,
-                 options: RuntimeOptions = DEFAULT_OPTIONS):
+                 options: RuntimeOptions = DEFAULT_OPTIONS,
+                 estimation: EstimationSettings | None = None):
         self.vehicle, self.spec, self.params, self.options = vehicle, spec, params, options
-        key = (type(self), vehicle.path, vehicle.sha256, spec, params, options.cache_key())
+        self.estimation = estimation if estimation is not None and estimation.on else None
+        key = (type(self), vehicle.path, vehicle.sha256, spec, params, options.cache_key(),
+               self.estimation)
         if key not in _CACHE:
-            _CACHE[key] = jit_cycle(self.build_cycle(self._shared()), vehicle, options)
+            cycle = self.build_cycle(self._shared())
+            if self.estimation is not None:     # the filter's analysis, then this cycle
+                cycle = estimating_cycle(cycle, vehicle, self.estimation, spec.control_period,
+                                         spec.max_dt, spec.integrator, self.filter_members)
+            _CACHE[key] = jit_cycle(cycle, vehicle, options)
         self._cycle = _CACHE[key]
+
+    @property
+    def filter_members(self) -> int:
+        """The estimator's ensemble size (the controller's E unless set)."""
+        return self.estimation.members(self.params.ensemble) if self.estimation else 0
 
     @property
     def rollouts_per_cycle(self) -> int:
@@ -165,18 +182,25 @@ class SamplingController:
     def _shared(self) -> Shared:
         v, dtype = self.vehicle, jnp.result_type(float)
         P = np.asarray(v.perturbation, float)
-        return Shared(forecast=make_forecast(v, self.spec),
+        return Shared(forecast=make_forecast(v, self.spec, parametric=bool(self.estimation)),
                       lo=jnp.asarray(v.ctrl_lo, dtype), hi=jnp.asarray(v.ctrl_hi, dtype),
                       P=jnp.asarray(P, dtype), P_pinv=jnp.asarray(np.linalg.pinv(P), dtype),
                       rho=jnp.asarray(self.params.rho, dtype))
 
     def build_cycle(self, sh: Shared):   # pragma: no cover - abstract
+        """``cycle(state, qpos, qvel, goal, key, phys=None)``: ``phys`` (E', 11), the
+        estimator's parameter members, goes to ``sh.forecast`` as it is."""
         raise NotImplementedError
 
-    def init(self) -> ControllerState:
+    def init(self):
+        """The state before the first cycle: a ``ControllerState``, inside an
+        ``estimating.EstimatingState`` for an estimating controller."""
         dtype = jnp.result_type(float)     # host arrays: the state travels in the call's vector
-        return ControllerState(center=np.asarray(self.vehicle.trim, dtype),
-                               sigma=np.asarray(self.params.spread.sigma0, dtype))
+        state = ControllerState(center=np.asarray(self.vehicle.trim, dtype),
+                                sigma=np.asarray(self.params.spread.sigma0, dtype))
+        if self.estimation is None:
+            return state
+        return initial_state(state, self.estimation, self.filter_members)
 
     def step(self, state: ControllerState, qpos, qvel, goal, key, index: int = 0):
         """One control cycle from the plant's qpos/qvel with ``fold_in(key, index)``; returns

@@ -14,6 +14,7 @@ from .baselines import CEM, MPPI, PredictiveSampling
 from .controller import EMPC
 from .cycle_call import MAX_CYCLE_INDEX
 from .errors import UserError
+from .estimation_settings import EstimationSettings
 from .forecast import ForecastSpec
 from .runtime import DEFAULT_OPTIONS, RuntimeOptions
 
@@ -56,5 +57,7 @@ def compute_budget(config) -> tuple[int, int]:
 
 
 def build_controller(config, vehicle, options: RuntimeOptions = DEFAULT_OPTIONS):
+    """``config``'s controller, with its estimator (``estimator="enkf"``) in the same cycle."""
     params = controller_params(config)
-    return CONTROLLERS[config.controller](vehicle, forecast_spec(config), params, options)
+    return CONTROLLERS[config.controller](vehicle, forecast_spec(config), params, options,
+                                          EstimationSettings.from_config(config))

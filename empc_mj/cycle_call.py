@@ -39,6 +39,7 @@ class CycleInfo(NamedTuple):
     forecast_mean: object        # (12,) ensemble-mean terminal state (NumPy, from jit_cycle)
     spread_gram: object = None   # (12, 12) S^T S of the whitened forecast spread (NumPy)
     directions: int | None = None  # k, the perturbed directions (jit_cycle sets it)
+    estimate: object = None      # an estimating controller's ``estimating.Estimate`` (NumPy)
 
     @property
     def weakest_singular(self) -> float | None:
@@ -224,22 +225,26 @@ class _Packing:
             if new_def != treedef or [leaf.shape for leaf in new_leaves] != list(shapes):
                 raise ValueError(f"the cycle's new state {new_def} differs from its state "
                                  f"{treedef}")
+            extra = jax.tree_util.tree_leaves(info.estimate)
             back = [jnp.ravel(a).astype(dtype) for a in (ctrl, info.posterior_std,
                                                          info.prior_sigma, info.forecast_mean,
-                                                         info.spread_gram, *new_leaves)]
-            return back, info.forecast_pos
+                                                         info.spread_gram, *new_leaves,
+                                                         *extra)]
+            return back, info.forecast_pos, info.estimate
 
         # The result's layout from the cycle's shapes alone: traced abstractly, not compiled.
         # ``parts`` is jitted so that the compiled program below reuses this one trace (tracing
         # the forecast takes seconds; its jaxpr is cached per argument shape).
         parts = jax.jit(parts)
-        back, _ = jax.eval_shape(parts, jax.ShapeDtypeStruct(self.u.shape, np.uint32))
+        back, _, estimate = jax.eval_shape(parts, jax.ShapeDtypeStruct(self.u.shape, np.uint32))
+        extra, extra_def = jax.tree_util.tree_flatten(estimate)
+        self.estimate_layout = extra_def, [part.shape for part in extra]
         ends = list(itertools.accumulate(part.size for part in back))   # Python ints: fast
         self.slices = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends)]
         self.gram_shape = (math.isqrt(back[4].size),) * 2
 
         def packed(u):
-            back, forecast_pos = parts(u)
+            back, forecast_pos, _ = parts(u)          # the estimate's leaves are in back
             return jnp.concatenate(back), forecast_pos
 
         if pinned is None:
@@ -263,13 +268,18 @@ class _Packing:
         """(ctrl (nu,), new state, info) from the compiled cycle's result."""
         to_host, forecast_pos = result
         to_host = read_host(to_host, self.options)                    # the one transfer back
-        ctrl, post_std, prior, mean, gram, *state = self.slices
+        ctrl, post_std, prior, mean, gram, *rest = self.slices
+        state, extra = rest[:len(self.shapes)], rest[len(self.shapes):]
         floats = to_host[:gram.stop].astype(float)
         new_state = self.treedef.unflatten([to_host[s].reshape(sh)
                                             for s, sh in zip(state, self.shapes)])
+        extra_def, extra_shapes = self.estimate_layout
+        estimate = extra_def.unflatten([to_host[s].astype(float).reshape(sh)
+                                        for s, sh in zip(extra, extra_shapes)])
         info = CycleInfo(posterior_std=floats[post_std], prior_sigma=float(floats[prior.start]),
                          forecast_pos=forecast_pos, forecast_mean=floats[mean],
-                         spread_gram=floats[gram].reshape(self.gram_shape), directions=self.k)
+                         spread_gram=floats[gram].reshape(self.gram_shape), directions=self.k,
+                         estimate=estimate)
         return floats[ctrl], new_state, info
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import contextlib
 import io
 import math
-from dataclasses import dataclass, fields
 from typing import Callable, NamedTuple
 
 import jax
@@ -37,106 +36,9 @@ from .errors import UserError
 from .integrate import TABLEAUS, JointLayout, rk_step
 from .model import Vehicle
 from .plant import steps_per_period
+from .estimation_settings import (NOMINAL, PARAMETERS, PHYSICAL, Block,  # noqa: F401
+                                  EstimatorParams, groups)
 from .state import free_joint_to_state, state_to_free_joint, wrap_angle, ANGLE_MASK
-
-# The canonical physical parameters, (E, 11): what the MJX step reads, whatever is estimated.
-PHYSICAL = ("force_x", "force_y", "force_z",      # N, world frame, at the vehicle's COM
-            "torque_x", "torque_y", "torque_z",   # N m, body frame
-            "mass_scale",                         # x body_mass and body_inertia
-            "thrust_scale",                       # x actuator_gear (force and reaction torque)
-            "com_x", "com_y", "com_z")            # m, body_ipos offset in the body frame
-NOMINAL = np.array([0.0] * 6 + [1.0, 1.0] + [0.0] * 3)   # (11,) the model as loaded
-
-
-class Block(NamedTuple):
-    """One name of ``estimate``: its columns of ``PHYSICAL`` and the settings of its spread."""
-    columns: tuple[int, ...]      # indices into PHYSICAL
-    std: tuple[str, ...]          # EstimatorParams field giving each column's prior std
-    rate: tuple[str, ...]         # ... and its random-walk rate (per sqrt(s))
-
-
-PARAMETERS = {
-    "wrench": Block((0, 1, 2, 3, 4, 5), ("force_std",) * 3 + ("torque_std",) * 3,
-                    ("force_rate",) * 3 + ("torque_rate",) * 3),
-    "mass": Block((6,), ("mass_std",), ("mass_rate",)),
-    "thrust": Block((7,), ("thrust_std",), ("thrust_rate",)),
-    "com": Block((8, 9, 10), ("com_std",) * 3, ("com_rate",) * 3),
-}
-
-
-@dataclass(frozen=True)
-class EstimatorParams:
-    """Prior spreads (std of the initial ensemble) and random-walk rates (std per sqrt(s)).
-
-    Defaults for the paper's 2 kg quadrotor (weight 19.6 N): a force prior of 1 N is a 5 % mass
-    error's weight; a torque of 0.1 N m is a 2 cm COM offset's; the rates let a parameter drift
-    by ~one prior std in a minute or more, slow against the 0.25 s period, so that the filter
-    averages many measurements yet follows a change (a payload, wind).
-    """
-
-    estimate: tuple[str, ...] = ("wrench",)   # names of PARAMETERS, in the order of theta
-    force_std: float = 1.0         # N
-    torque_std: float = 0.1        # N m
-    mass_std: float = 0.1          # scale
-    thrust_std: float = 0.05       # scale
-    com_std: float = 0.02          # m
-    force_rate: float = 0.1        # N / sqrt(s)
-    torque_rate: float = 0.01      # N m / sqrt(s)
-    mass_rate: float = 0.005       # 1 / sqrt(s)
-    thrust_rate: float = 0.005     # 1 / sqrt(s)
-    com_rate: float = 0.001        # m / sqrt(s)
-    # The 12-state: prior std and additive process noise, per group (position m, attitude rad,
-    # velocity m/s, Euler-angle rate rad/s). The process noise stands for the forecast's own
-    # error (integration, unmodelled dynamics); zero position/attitude noise: those are
-    # integrals of the velocities, which carry it.
-    state_std: tuple[float, float, float, float] = (0.01, 0.01, 0.01, 0.01)
-    state_rate: tuple[float, float, float, float] = (0.0, 0.0, 0.01, 0.01)
-
-    def __post_init__(self):
-        estimate = (self.estimate,) if isinstance(self.estimate, str) else tuple(self.estimate)
-        object.__setattr__(self, "estimate", estimate)
-        known = ", ".join(PARAMETERS)
-        for name in estimate:
-            if name not in PARAMETERS:
-                raise UserError(f"estimate: unknown parameter {name!r} (known: {known})")
-        if len(set(estimate)) != len(estimate):
-            raise UserError(f"estimate: a parameter is named twice in {list(estimate)}")
-        for f in fields(self):
-            if f.name == "estimate":
-                continue
-            value = getattr(self, f.name)
-            values = value if isinstance(value, tuple) else (value,)
-            if f.name.startswith("state_") and len(values) != 4:
-                raise UserError(f"{f.name}: 4 values (position, attitude, velocity, rate), "
-                                f"got {len(values)}")
-            positive = f.name.endswith("_std") or f.name == "state_std"
-            for v in values:
-                if not (math.isfinite(v) and (v > 0 if positive else v >= 0)):
-                    need = "> 0" if positive else ">= 0"
-                    raise UserError(f"{f.name} must be finite and {need}, got {v!r}")
-
-    @property
-    def columns(self) -> tuple[int, ...]:
-        """theta's columns in PHYSICAL, (P,)."""
-        return tuple(c for name in self.estimate for c in PARAMETERS[name].columns)
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        """theta's column names (the ``params`` of a trajectory), (P,)."""
-        return tuple(PHYSICAL[c] for c in self.columns)
-
-    def _per_column(self, which: str) -> np.ndarray:
-        return np.array([getattr(self, f) for name in self.estimate
-                         for f in getattr(PARAMETERS[name], which)], dtype=float)
-
-    @property
-    def theta_std(self) -> np.ndarray:
-        return self._per_column("std")           # (P,)
-
-    @property
-    def theta_rate(self) -> np.ndarray:
-        return self._per_column("rate")          # (P,)
-
 
 class EnsembleState(NamedTuple):
     """The estimator's ensemble: a pytree, so it passes through ``jit``, ``vmap``, ``scan``."""
@@ -144,19 +46,24 @@ class EnsembleState(NamedTuple):
     theta: jax.Array      # (E, P) each member's parameters, columns ``EstimatorParams.names``
 
 
-def _groups(four) -> np.ndarray:
-    """Per-group values (position, attitude, velocity, rate) -> (12,)."""
-    return np.repeat(np.asarray(four, dtype=float), 3)
-
-
 def init(params: EstimatorParams, x0, key, ensemble: int) -> EnsembleState:
     """E members around the state x0 (12,) and the nominal parameters, with the prior spreads:
-    x_e = x0 + diag(state_std) eps_e, theta_e = theta_nominal + diag(theta_std) eta_e."""
+    x_e = x0 + diag(state_std) eps_e, theta_e = theta_nominal + diag(theta_std) eta_e.
+
+    The draws have exact first and second moments where E > 12 + P (zero mean, sample
+    covariance I: the centred Gaussian draws' QR factor, scaled): a plain draw's sample
+    cross-covariance between state and parameters, ~1/sqrt(E) of their spreads, would let the
+    first analysis move the parameters by a state correction alone (seen: 0.4 N of force
+    from a 1 N prior at E = 100, before any forecast had informed it)."""
     x0 = jnp.asarray(x0, jnp.result_type(float))
     P = len(params.columns)
     # One draw for both (each jax.random.normal is a ~1 s compile of its own on the CPU).
     eps = jax.random.normal(key, (ensemble, 12 + P), x0.dtype)           # (E, 12 + P)
-    members = x0 + _groups(params.state_std) * eps[:, :12]
+    eps = eps - eps.mean(axis=0)
+    if ensemble > 12 + P:
+        Q, R = jnp.linalg.qr(eps)                                         # (E, n), (n, n)
+        eps = Q * jnp.sign(jnp.diag(R)) * jnp.sqrt(ensemble - 1.0)        # (E, n) exact moments
+    members = x0 + groups(params.state_std) * eps[:, :12]
     members = jnp.where(ANGLE_MASK, wrap_angle(members), members)
     theta = NOMINAL[list(params.columns)] + params.theta_std * eps[:, 12:]
     return EnsembleState(members, theta)
@@ -170,11 +77,19 @@ def physical(params: EstimatorParams, theta):
 
 
 def random_walk(state: EnsembleState, key, params: EstimatorParams, period: float):
-    """The process noise of one period T: x += q_x sqrt(T) eps, theta += q_theta sqrt(T) eta."""
+    """The process noise of one period T: x += q_x sqrt(T) eps, theta += q_theta sqrt(T) eta.
+
+    The draws are centred over the members (and scaled by sqrt(E / (E - 1)), so that each
+    increment's variance stays q^2 T): the noise widens the ensemble without moving its mean.
+    Uncentred, the mean of E increments would walk by q sqrt(T / E) a period (0.005 N of force
+    a period at the defaults and E = 100), which the controller, planning with the mean, flies
+    as a disturbance that is not there."""
     x, th = state.members, state.theta
-    sx = jnp.asarray(_groups(params.state_rate) * math.sqrt(period), x.dtype)
+    E = x.shape[0]
+    sx = jnp.asarray(groups(params.state_rate) * math.sqrt(period), x.dtype)
     st = jnp.asarray(params.theta_rate * math.sqrt(period), th.dtype)
-    eps = jax.random.normal(key, (x.shape[0], 12 + th.shape[1]), x.dtype)   # one draw: init
+    eps = jax.random.normal(key, (E, 12 + th.shape[1]), x.dtype)         # one draw: init
+    eps = (eps - eps.mean(axis=0)) * math.sqrt(E / (E - 1.0))
     x = x + sx * eps[:, :12]
     th = th + st * eps[:, 12:]
     return EnsembleState(jnp.where(ANGLE_MASK, wrap_angle(x), x), th)
@@ -207,6 +122,22 @@ def member_model(mx, vehicle: Vehicle, phys):
         "actuator_gear": mx.actuator_gear * phys[7],
         "body_ipos": mx.body_ipos.at[b].add(phys[8:11]),
     })
+
+
+def member_qacc(mx, model: mujoco.MjModel, vehicle: Vehicle, phys) -> Callable:
+    """``qacc(data)`` of the member with parameters ``phys`` (11,): MJX's lean dynamics
+    (``dynamics.smooth_qacc``, applied forces on) on ``member_model``, with the wrench applied
+    at the body's COM: the force in the world frame, the torque given in the body frame and
+    rotated by the data's own attitude (each Runge-Kutta stage's)."""
+    m = member_model(mx, vehicle, phys)
+    qa, b = vehicle.qpos_adr, vehicle.body_id
+
+    def qacc(d):
+        torque = _rotate(d.qpos[qa + 3:qa + 7], phys[3:6])
+        xfrc = jnp.zeros((model.nbody, 6), d.qpos.dtype).at[b].set(
+            jnp.concatenate([phys[0:3], torque]).astype(d.qpos.dtype))
+        return smooth_qacc(m, d.replace(xfrc_applied=xfrc), applied=True)
+    return qacc
 
 
 def member_base_model(vehicle: Vehicle) -> mujoco.MjModel:
@@ -248,20 +179,14 @@ def make_member_step(vehicle: Vehicle, control_period: float, max_dt: float = 0.
         raise UserError(f"{vehicle.path}: the estimator's forecast needs an unconstrained "
                         "model of at most 12 dofs (the lean dynamics)")
     layout, rest = JointLayout(model), mjx.make_data(mx)
-    qa, va, b = vehicle.qpos_adr, vehicle.qvel_adr, vehicle.body_id
+    qa, va = vehicle.qpos_adr, vehicle.qvel_adr
 
     def one(x, phys, ctrl):                                   # (12,), (11,), (nu,) -> (12,)
-        m = member_model(mx, vehicle, phys)
         q7, v6 = state_to_free_joint(x)
         qpos = rest.qpos.astype(x.dtype).at[qa:qa + 7].set(q7)
         qvel = rest.qvel.astype(x.dtype).at[va:va + 6].set(v6)
         data = rest.replace(qpos=qpos, qvel=qvel, ctrl=ctrl.astype(x.dtype))
-
-        def qacc(d):
-            torque = _rotate(d.qpos[qa + 3:qa + 7], phys[3:6])
-            xfrc = jnp.zeros((model.nbody, 6), x.dtype).at[b].set(
-                jnp.concatenate([phys[0:3], torque]))
-            return smooth_qacc(m, d.replace(xfrc_applied=xfrc), applied=True)
+        qacc = member_qacc(mx, model, vehicle, phys)
 
         def substep(_, qv):
             d = rk_step(qacc, layout, data.replace(qpos=qv[0], qvel=qv[1]), dt, True,

@@ -18,9 +18,9 @@ from .ensemble_model import (NOMINAL, PARAMETERS, PHYSICAL, EnsembleState,  # no
                              EstimatorParams, forecast, init, make_member_step, physical,
                              random_walk)
 from .errors import UserError
+from .estimation_settings import OBSERVE
 from .state import ANGLE_MASK, wrap_angle
 
-OBSERVE = {"state": 12, "pose": 6}   # observed variables: the first 12 or 6 (position, attitude)
 
 
 def observed(observe: str) -> int:

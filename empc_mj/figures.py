@@ -18,6 +18,7 @@ from .errors import UserError
 from .state import NSTATE, STATE_NAMES, STATE_UNITS
 
 FIGURE_FILES = ("states.png", "controls.png", "spread.png", "track.png")
+ESTIMATION_FIGURE = "estimation.png"     # runs with an estimator
 REQUIRED_KEYS = ("t", "state", "ctrl", "ctrl_std", "goal", "prior_sigma")
 DPI = 100
 CTRL_LABEL = "command (thrust, N)"
@@ -228,12 +229,49 @@ def _track(fig, t, x, g, waypoints, title):
     fig.suptitle(f"{title}: flight track")
 
 
-def make_figures(traj, out_dir, *, title: str, trim, actuator_names,
-                 waypoints=None) -> list[Path]:
-    """Write states.png, controls.png, spread.png and track.png into ``out_dir``; their paths.
+def _estimation(fig, t, x, traj, names, dof, title):
+    """The filter's error per group, its parameters with +-2 sigma bands, and its NIS."""
+    xe = np.asarray(traj.estimate, float).reshape(len(t), NSTATE)
+    th, sd = (np.asarray(a, float).reshape(len(t), -1) for a in (traj.params, traj.params_std))
+    err_ax, par_ax, nis_ax = fig.subplots(3, 1, sharex=True)
+    d = xe - x
+    d[:, 3:6] = (d[:, 3:6] + np.pi) % (2 * np.pi) - np.pi
+    for label, idx in GROUPS:
+        err_ax.plot(t, _positive(np.linalg.norm(d[:, list(idx)], axis=1), 1e-9), label=label)
+    err_ax.set_yscale("log")
+    err_ax.set_ylabel("|estimate - true|")
+    err_ax.set_title("estimation error (m, rad, m/s, rad/s)", fontsize=10)
+    err_ax.legend(fontsize=8, ncol=4)
+    _log_grid(err_ax)
+    for i, name in enumerate(names):
+        line, = par_ax.plot(t, th[:, i], label=name)
+        par_ax.fill_between(t, th[:, i] - 2 * sd[:, i], th[:, i] + 2 * sd[:, i],
+                            color=line.get_color(), alpha=0.2)
+    par_ax.set_ylabel("parameter")
+    par_ax.set_title("parameters, posterior mean +- 2 sigma (N, N m, scale, m)", fontsize=10)
+    if names:
+        par_ax.legend(fontsize=8, ncol=4)
+    par_ax.grid(alpha=0.3)
+    nis = np.asarray(traj.nis, float).reshape(len(t))
+    nis_ax.plot(t, _positive(nis, 1e-9), lw=0.8, label="NIS")
+    nis_ax.plot(t, np.cumsum(nis) / np.arange(1, len(t) + 1), label="running mean")
+    nis_ax.axhline(dof, color="k", lw=0.8, ls="--", label=f"expected ({dof})")
+    nis_ax.set_yscale("log")
+    nis_ax.set_xlabel("t [s]")
+    nis_ax.legend(fontsize=8, ncol=3)
+    _log_grid(nis_ax)
+    fig.suptitle(f"{title}: estimation")
 
-    ``traj``: t (K,), state (K,12), ctrl (K,nu), ctrl_std (K,nu), goal (K,12), prior_sigma (K,).
+
+def make_figures(traj, out_dir, *, title: str, trim, actuator_names,
+                 waypoints=None, param_names=(), observed: int = 12) -> list[Path]:
+    """Write states.png, controls.png, spread.png and track.png into ``out_dir`` (and
+    estimation.png for a run with an estimator); their paths.
+
+    ``traj``: t (K,), state (K,12), ctrl (K,nu), ctrl_std (K,nu), goal (K,12), prior_sigma (K,);
+    with an estimator also estimate (K,12), params and params_std (K,P), nis (K,).
     ``trim``: (nu,) hover command. ``waypoints``: optional (W,12) flight plan for the track.
+    ``param_names`` (P,) and ``observed`` (the NIS' degrees of freedom) label estimation.png.
     """
     trim = np.atleast_1d(np.asarray(trim, float))
     t, x, u, std, g, prior = _arrays(traj, trim.size)
@@ -251,6 +289,9 @@ def make_figures(traj, out_dir, *, title: str, trim, actuator_names,
              lambda f: _controls(f, t, u, trim, names, title)),
             (FIGURE_FILES[2], (8, 4.5), lambda f: _spread(f, t, std, prior, names, title)),
             (FIGURE_FILES[3], (11, 9), lambda f: _track(f, t, x, g, waypoints, title))]
+    if getattr(traj, "estimate", None) is not None:
+        jobs.append((ESTIMATION_FIGURE, (10, 10), lambda f: _estimation(
+            f, t, x, traj, list(param_names), observed, title)))
     paths = []
     for name, size, draw in jobs:
         fig = _new(size)

@@ -170,14 +170,29 @@ def put_forecast_model(model: mujoco.MjModel, spec: ForecastSpec, path: str):
                         f"(unsupported by {by}: {msg})") from None
 
 
-def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
-    """Return ``forecast(qpos, qvel, U) -> states`` (pure, jit-able).
+def make_forecast(vehicle: Vehicle, spec: ForecastSpec, parametric: bool = False) -> Callable:
+    """Return ``forecast(qpos, qvel, U, phys=None) -> states`` (pure, jit-able).
 
     qpos (nq,), qvel (nv,): the plant's state now.  U (E, nu): one held command per member.
     states (E, outputs, 12): the paper's state at the end of each control period (of each step
     when a step spans several periods, ``ForecastSpec``); the last is the horizon's.
+
+    ``parametric``: each member also carries its own physical parameters, phys (E', 11)
+    (``estimation_settings.PHYSICAL``: an external wrench, mass, thrust and COM), as batched
+    ``mjx.Model`` fields (``ensemble_model.member_qacc``); member e takes row e mod E' (the
+    estimator's members paired with the controls). ``phys=None`` there is the nominal model.
+    RK integrators only: the wrench's torque is rotated by each stage's attitude.
     """
-    model = forecast_model(vehicle, spec)
+    if parametric:
+        if spec.integrator not in TABLEAUS or spec.impl != "jax":
+            raise UserError("an estimating controller's forecast needs forecast_integrator "
+                            f"{' or '.join(TABLEAUS)} on MJX's JAX implementation")
+        from .ensemble_model import NOMINAL, member_base_model, member_qacc
+        model = member_base_model(vehicle)      # the members' COM offsets act in full
+        model.opt.timestep = spec.dt
+        mjx_overrides(model)
+    else:
+        model = forecast_model(vehicle, spec)
     mx, data_rest = put_forecast_model(model, spec, vehicle.path)
     qa, va, substeps = vehicle.qpos_adr, vehicle.qvel_adr, spec.substeps
     if spec.dynamics not in ("lean", "forward"):
@@ -190,14 +205,15 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         raise UserError(f"unknown forecast integrator {spec.integrator!r} "
                         f"({', '.join(INTEGRATORS)})")
 
-    def member(qpos, qvel, ctrl, loop):    # (nq,), (nv,), (nu,); loop: rk_step's loop_stages
+    def member(qpos, qvel, ctrl, phys, loop):   # (nq,), (nv,), (nu,), (11,) or None
         rest = mjx.make_data(mx) if data_rest is None else data_rest
         data0 = rest.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
         if runge_kutta:
+            f = qacc if phys is None else member_qacc(mx, model, vehicle, phys)
             # Only (qpos, qvel) evolve: carry them alone, so no other field of mjx.Data rides
             # through the loops (each carried buffer is copied per iteration on a GPU).
             def substep(_, qv):
-                d = rk_step(qacc, layout, data0.replace(qpos=qv[0], qvel=qv[1]), dt, loop,
+                d = rk_step(f, layout, data0.replace(qpos=qv[0], qvel=qv[1]), dt, loop,
                             spec.integrator)
                 return d.qpos, d.qvel
             carry0, unpack = (qpos, qvel), lambda qv: qv          # noqa: E731
@@ -213,35 +229,45 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec) -> Callable:
         _, states = jax.lax.scan(period, carry0, None, length=spec.outputs, unroll=spec.unroll)
         return states                                        # (outputs, 12)
 
-    def members(qpos, qvel, U, loop):                        # (E', nu) -> (E', outputs, 12)
-        one = lambda u: member(qpos, qvel, u, loop)          # noqa: E731
-        if jax.default_backend() == "cpu" and U.shape[0] > CPU_BATCH:
+    def members(qpos, qvel, U, loop):       # (E', nu) or ((E', nu), (E', 11)) -> (E', outputs, 12)
+        one = ((lambda u: member(qpos, qvel, u, None, loop)) if not parametric  # noqa: E731
+               else lambda up: member(qpos, qvel, up[0], up[1], loop))
+        n = (U if not parametric else U[0]).shape[0]
+        if jax.default_backend() == "cpu" and n > CPU_BATCH:
             # XLA's CPU runtime was seen to stall (idle, never returning) on this forecast at
             # E >= ~4000; batches of CPU_BATCH members run fine and no slower per member.
             return jax.lax.map(one, U, batch_size=CPU_BATCH)
         return jax.vmap(one)(U)
 
-    def forecast(qpos, qvel, U):
+    def forecast(qpos, qvel, U, phys=None):
         # float32 unless x64 is enabled; MuJoCo Warp computes in float32 only
         dtype = jnp.result_type(float) if data_rest is None else data_rest.qpos.dtype
         qpos, qvel, U = (jnp.asarray(a, dtype) for a in (qpos, qvel, U))
         E = U.shape[0]
+        if parametric:            # member e takes parameter row e mod E' (the pairing)
+            phys = (jnp.broadcast_to(jnp.asarray(NOMINAL, dtype), (1, len(NOMINAL)))
+                    if phys is None else jnp.asarray(phys, dtype))
+            phys = phys[jnp.arange(E) % phys.shape[0]]                    # (E, 11)
+        elif phys is not None:
+            raise ValueError("this forecast was made without parameters (parametric=False)")
         loop = jax.default_backend() == "cpu" and STAGE_LOOP_MIN_E <= E <= STAGE_LOOP_MAX_E
         mesh = member_mesh(E) if spec.impl == "jax" else None
+        batch = (U, phys) if parametric else U
         if mesh is None:
-            return members(qpos, qvel, U, loop)              # (E, outputs, 12)
+            return members(qpos, qvel, batch, loop)          # (E, outputs, 12)
         # One share of the members per CPU device (the host's cores, runtime.use_cpu_cores),
         # padded with copies of member 0 to equal shares; members are independent.
         pad = -E % mesh.size
-        U = jnp.concatenate([U, jnp.broadcast_to(U[:1], (pad, U.shape[1]))]) if pad else U
+        batch = jax.tree.map(lambda a: jnp.concatenate(
+            [a, jnp.broadcast_to(a[:1], (pad, a.shape[1]))]) if pad else a, batch)
         # (check_vma=False: the initial state is the same on every device, the members'
         # states differ; nothing inside communicates, so there is nothing to check.)
-        split = jax.shard_map(lambda q, v, u: members(q, v, u, loop), mesh=mesh,
+        split = jax.shard_map(lambda q, v, b: members(q, v, b, loop), mesh=mesh,
                               in_specs=(P(), P(), P("members")), out_specs=P("members"),
                               check_vma=False)
         # The states gathered to every device in one step: what follows (the update, a
         # few reductions over E) then runs whole on each, with no further exchanges.
         replicated = jax.sharding.NamedSharding(mesh, P())
-        return jax.lax.with_sharding_constraint(split(qpos, qvel, U)[:E], replicated)
+        return jax.lax.with_sharding_constraint(split(qpos, qvel, batch)[:E], replicated)
 
     return forecast

@@ -102,7 +102,33 @@ def compute_metrics(traj, config, *, wall_time_s: float, waypoints_reached: int,
         m["control_effort"] = control_effort(traj.ctrl, trim, config.control_period)
     if len(W) > 1:
         m.update(waypoint_metrics(t, x, wp, W, waypoints_reached, config.control_period))
+    if getattr(traj, "estimate", None) is not None:
+        m.update(estimation_metrics(traj, config))
     return m
+
+
+def estimation_metrics(traj, config) -> dict:
+    """The filter's accuracy and consistency: the RMS of its position error (whole run and the
+    last window), its final parameters, and the NIS averaged over the analyses after the first
+    with its two-sided 95 % chi-square band (``estimator.nis_band``): a consistent filter's
+    mean NIS falls inside it 19 times in 20."""
+    from .estimation_settings import EstimationSettings
+    from .estimator import nis_band
+    settings = EstimationSettings.from_config(config)
+    t = np.asarray(traj.t, float)
+    e = np.linalg.norm(np.asarray(traj.estimate)[:, POS] - np.asarray(traj.state)[:, POS], axis=1)
+    last = last_window(t, config.control_period)
+    nis = np.asarray(traj.nis, float)[1:]
+    band = nis_band(settings.observed, len(nis)) if len(nis) else (None, None)
+    mean_nis = float(nis.mean()) if len(nis) else None
+    names = settings.params.names
+    return {"estimate_rms_pos_err_m": float(np.sqrt(np.mean(e ** 2))),
+            "estimate_rms_pos_err_last_m": float(np.sqrt(np.mean(e[last] ** 2))),
+            "nis_mean": mean_nis, "nis_band_95": list(band),
+            "nis_consistent": (None if mean_nis is None
+                               else bool(band[0] <= mean_nis <= band[1])),
+            "params_final": dict(zip(names, np.asarray(traj.params)[-1].tolist())),
+            "params_std_final": dict(zip(names, np.asarray(traj.params_std)[-1].tolist()))}
 
 
 def waypoint_metrics(t, x, wp, W, reached, dt) -> dict:

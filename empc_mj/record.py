@@ -26,6 +26,13 @@ When the world differs from the model (``world.py``), also:
     /plots/wind/<axis>               air velocity along x, y, z, m/s
     /events                          what happened to the world (TextLog), e.g. a rotor failure
 
+With an estimator (``estimator="enkf"``), also:
+
+    /world/estimate                  the filter's posterior mean position (Points3D)
+    /plots/state/<variable>/estimate that variable's posterior mean
+    /plots/params/<name>/{mean,plus_2sd,minus_2sd}   each parameter with its +-2 sigma band
+    /plots/nis                       the normalised innovation squared of each analysis
+
 A default blueprint (3D world beside the time series) is written into the same file.
 
 The cycles are buffered and sent as columns (``rr.send_columns``, one chunk per entity) at most
@@ -44,6 +51,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from .config import RunConfig
+from .estimation_settings import EstimationSettings
 from .model import Vehicle
 from .state import EULER, POS, STATE_NAMES, STATE_UNITS, euler_to_quat
 from .update import weakest_singular
@@ -58,7 +66,7 @@ SEND_EVERY_S = 1.0     # s of wall time between sends of the buffered columns
 
 _GREY, _BLUE, _GREEN, _ORANGE, _RED = (150, 150, 160), (60, 120, 230), (40, 190, 90), \
     (240, 150, 40), (220, 60, 60)
-_PURPLE, _CYAN = (170, 90, 210), (60, 190, 200)
+_PURPLE, _CYAN, _YELLOW = (170, 90, 210), (60, 190, 200), (230, 200, 40)
 WIND_ARROW_S = 0.2     # m of arrow per m/s of air velocity
 
 
@@ -155,6 +163,8 @@ class Recorder:
         self._ctrl_paths = [(_path("plots", "ctrl", n), _path("plots", "ctrl", n, "trim"),
                              _path("plots", "ctrl_spread", n)) for n in vehicle.actuator_names]
         self.world = not WorldSettings.from_config(config).is_identical_twin
+        estimation = EstimationSettings.from_config(config)
+        self.estimating, self.param_names = estimation.on, estimation.params.names
         self._log_static()
 
     # --- helpers --------------------------------------------------------------------------------
@@ -224,6 +234,34 @@ class Recorder:
                       static=True)
             self._log("/world/wind", rr.Arrows3D.from_fields(colors=_CYAN), static=True)
 
+        if self.estimating:
+            self._log("/world/estimate", rr.Points3D.from_fields(radii=0.02, colors=_YELLOW),
+                      static=True)
+            for name in STATE_NAMES:
+                self._log(f"/plots/state/{name}/estimate",
+                          rr.SeriesLines(names=f"{name} estimate", colors=_YELLOW, widths=1.0),
+                          static=True)
+            for name in self.param_names:
+                self._log(f"/plots/params/{name}/mean", rr.SeriesLines(names=name), static=True)
+                for band in ("plus_2sd", "minus_2sd"):
+                    self._log(f"/plots/params/{name}/{band}",
+                              rr.SeriesLines(names=f"{name} {band.replace('_', ' ')}",
+                                             colors=_GREY, widths=1.0), static=True)
+            self._log("/plots/nis", rr.SeriesLines(names="NIS"), static=True)
+
+    def _log_estimate(self, t, est) -> None:
+        x = np.asarray(est.state, dtype=float)
+        if np.all(np.isfinite(x[POS])):
+            self._row("/world/estimate", t, rr.Points3D, positions=x[POS].copy())
+        for i, name in enumerate(STATE_NAMES):
+            self._scalar(f"/plots/state/{name}/estimate", t, x[i])
+        mean, std = np.asarray(est.params, float), np.asarray(est.params_std, float)
+        for i, name in enumerate(self.param_names):
+            self._scalar(f"/plots/params/{name}/mean", t, mean[i])
+            self._scalar(f"/plots/params/{name}/plus_2sd", t, mean[i] + 2 * std[i])
+            self._scalar(f"/plots/params/{name}/minus_2sd", t, mean[i] - 2 * std[i])
+        self._scalar("/plots/nis", t, np.asarray(est.nis, float))
+
     # --- per cycle ------------------------------------------------------------------------------
     def on_cycle(self, k, t, state, ctrl, goal, info, schedule, sensed=None) -> None:
         """Log cycle ``k`` at time ``t`` (s); the arguments are those ``simulate()`` passes."""
@@ -266,6 +304,8 @@ class Recorder:
         self._scalar("/plots/error", t, np.linalg.norm(state[POS] - goal[POS]))
         if self.world and sensed is not None:
             self._log_world(t, state, sensed)
+        if self.estimating and info.estimate is not None:
+            self._log_estimate(t, info.estimate)
         if self._clock() - self._last_send >= self.send_every_s:
             self.flush()
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import UserError
 from .runio import replace_atomically
-from .simulate import rows_to_trajectory
+from .simulate import cycle_row, rows_to_trajectory
 
 ROWS_DIR = "rows"
 FLUSH_EVERY_S = 1.0
@@ -37,11 +37,7 @@ class RowStream:
         self._last = clock()
 
     def add(self, k, t, state, ctrl, goal, info, schedule, sensed) -> None:
-        self._pending.append((t, np.array(state, float), np.array(ctrl, float),
-                              np.array(info.posterior_std, float), np.array(goal, float),
-                              float(info.prior_sigma), schedule.index,
-                              np.array(sensed.measured, float),
-                              np.array(sensed.air_velocity, float), info.spread_gram))
+        self._pending.append(cycle_row(t, state, ctrl, goal, info, schedule, sensed))
         if self.clock() - self._last >= self.every_s:
             self.flush()
 
@@ -51,7 +47,7 @@ class RowStream:
             return
         traj = rows_to_trajectory(self._pending, self.vehicle.nu, self.vehicle)
         name = self.dir / f"part-{self.parts + 1:05d}.npz"
-        replace_atomically(name, lambda f: np.savez(f, **traj.__dict__))
+        replace_atomically(name, lambda f: np.savez(f, **traj.arrays()))
         self.parts += 1
         self._pending = []
 

@@ -15,6 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .config import RunConfig
+from .estimation_settings import EstimationSettings
 from .memory import check_memory, out_of_memory_as_user_error
 from .controllers import build_controller
 from .forecast import mjx_overrides
@@ -34,10 +35,12 @@ def draw_figures(traj, config: RunConfig, vehicle, out_dir: Path, note: str = ""
     if isinstance(traj, dict):
         traj = SimpleNamespace(**traj)
     title = f"{config.scenario} — {vehicle.name}" + (f" [{note}]" if note else "")
+    estimation = EstimationSettings.from_config(config)
     return make_figures(traj, out_dir, title=title,
                         trim=vehicle.trim, actuator_names=vehicle.actuator_names,
                         waypoints=np.asarray(config.waypoints) if len(config.waypoints) > 1
-                        else None)
+                        else None, param_names=estimation.params.names,
+                        observed=estimation.observed)
 
 
 def execute(config: RunConfig, out: str | None = None, progress: bool = True,

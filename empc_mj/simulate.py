@@ -41,16 +41,37 @@ class Trajectory:
     waypoint_index: np.ndarray     # (K,) index of the goal in force
     measured: np.ndarray   # (K, 12) the state the controller received at t
     wind: np.ndarray       # (K, 3) m/s, the air velocity at the vehicle at t (world frame)
+    # With an estimator (``estimator="enkf"``), else None and not saved:
+    estimate: np.ndarray | None = None     # (K, 12) the posterior mean state at t
+    params: np.ndarray | None = None       # (K, P) the parameters' posterior mean
+    params_std: np.ndarray | None = None   # (K, P) their posterior spread
+    nis: np.ndarray | None = None          # (K,) normalised innovation squared of y at t
+
+    def arrays(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if v is not None}
 
     def save(self, path) -> None:
         """Write ``path`` whole or not at all (a temporary file beside it, then a rename)."""
         from .runio import replace_atomically
-        replace_atomically(path, lambda f: np.savez(f, **self.__dict__))
+        replace_atomically(path, lambda f: np.savez(f, **self.arrays()))
 
 
-# A cycle's row as ``simulate`` keeps it: these columns, then the cycle's spread_gram.
+# A cycle's row as ``simulate`` keeps it (``cycle_row``): these columns, then the spread_gram.
 ROW_NAMES = ("t", "state", "ctrl", "ctrl_std", "goal", "prior_sigma", "waypoint_index",
-             "measured", "wind")
+             "measured", "wind", "estimate", "params", "params_std", "nis")
+ESTIMATE_NAMES = ROW_NAMES[-4:]     # None in every row of a controller with no estimator
+
+
+def cycle_row(t, state, ctrl, goal, info, schedule, sensed) -> tuple:
+    """One cycle's row (``ROW_NAMES``, then the spread_gram), copied off the live arrays."""
+    est = getattr(info, "estimate", None)   # a custom controller's info may lack it
+    estimate = (None,) * 4 if est is None else (
+        np.array(est.state, float), np.array(est.params, float),
+        np.array(est.params_std, float), float(est.nis))
+    return (t, np.array(state, float), np.array(ctrl, float),
+            np.array(info.posterior_std, float), np.array(goal, float),
+            float(info.prior_sigma), schedule.index, np.array(sensed.measured, float),
+            np.array(sensed.air_velocity, float), *estimate, info.spread_gram)
 
 
 @dataclass
@@ -136,12 +157,10 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
                 if not np.all(np.isfinite(ctrl)):
                     status, message = "diverged", f"non-finite command at t = {t:.3f} s"
                     break
-                cycle_rows.append((t, x, ctrl, info.posterior_std, goal, float(info.prior_sigma),
-                                   schedule.index, y, world.air_velocity.copy(),
-                                   info.spread_gram))
+                sensed = Sensed(y, world.air_velocity, world.events[seen:])
+                cycle_rows.append(cycle_row(t, x, ctrl, goal, info, schedule, sensed))
                 if on_cycle is not None:
-                    on_cycle(k, t, x, ctrl, goal, info, schedule,
-                             Sensed(y, world.air_velocity, world.events[seen:]))
+                    on_cycle(k, t, x, ctrl, goal, info, schedule, sensed)
                 seen = len(world.events)
                 world.step(ctrl)
     except KeyboardInterrupt as exc:
@@ -168,7 +187,13 @@ def rows_to_trajectory(cycle_rows, nu: int, vehicle: Vehicle) -> Trajectory:
     else:
         columns["weakest_singular"] = [np.nan] * len(grams)
     empty = {"state": (0, 12), "ctrl": (0, nu), "ctrl_std": (0, nu), "goal": (0, 12),
-             "measured": (0, 12), "wind": (0, 3)}
-    return Trajectory(**{n: np.asarray(columns[n], dtype=int if n == "waypoint_index" else float)
-                         if columns[n] else np.zeros(empty.get(n, (0,)))
-                         for n in Trajectory.__dataclass_fields__})
+             "measured": (0, 12), "wind": (0, 3), "estimate": (0, 12)}
+    values = {}
+    for n in Trajectory.__dataclass_fields__:
+        if n in ESTIMATE_NAMES and (not columns[n] or columns[n][0] is None):
+            values[n] = None       # no estimator (an empty run of one gets no columns either)
+        elif columns[n]:
+            values[n] = np.asarray(columns[n], dtype=int if n == "waypoint_index" else float)
+        else:
+            values[n] = np.zeros(empty.get(n, (0,)))
+    return Trajectory(**values)

@@ -91,14 +91,14 @@ class CEM(SamplingController):
         def to_ctrl(center, sigma, eps):
             return jnp.clip(center + sigma * eps @ sh.P.T, sh.lo, sh.hi)
 
-        def cycle(state, qpos, qvel, goal, key):
+        def cycle(state, qpos, qvel, goal, key, phys=None):
             c, s = state.center, state.sigma
             goal = jnp.asarray(goal, c.dtype)
 
             def iteration(m, sd, kk, n):
                 eps = m + sd * jax.random.normal(kk, (n, k), c.dtype)
                 U = to_ctrl(c, s, eps)
-                Z = sh.forecast(qpos, qvel, U)[:, -1, :]                  # (n, 12)
+                Z = sh.forecast(qpos, qvel, U, phys)[:, -1, :]            # (n, 12)
                 J = objective(U, Z, goal, sh.rho, c, s, sh.P_pinv)
                 m, sd, idx = refit(eps, J, p.elites(n), p.std_min)
                 return (m, sd), (U[idx], Z)

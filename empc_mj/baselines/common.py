@@ -71,10 +71,10 @@ def single_pass_cycle(params, sh, choose, nominal: bool):
     forecast it, score every member with J, and let ``choose(U, J) -> (ctrl, post_std)`` pick
     the command; only ``choose`` differs between the algorithms."""
 
-    def cycle(state, qpos, qvel, goal, key):
+    def cycle(state, qpos, qvel, goal, key, phys=None):
         U = sample_ensemble(key, state.center, state.sigma, sh.P, params.ensemble, sh.lo, sh.hi,
                             nominal, params.noise_scale)
-        Z_hat = sh.forecast(qpos, qvel, U)[:, -1, :]                       # (E, 12)
+        Z_hat = sh.forecast(qpos, qvel, U, phys)[:, -1, :]                 # (E, 12)
         goal = jnp.asarray(goal, U.dtype)
         J = objective(U, Z_hat, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
         ctrl, post_std = choose(U, J)

@@ -1,0 +1,100 @@
+"""A controller planning from the ensemble filter's posterior: estimation and control in one
+compiled call per cycle.
+
+Each cycle, given the measurement y_k (in the call's qpos/qvel slots, the free joint at y_k):
+
+1. forecast: the filter's last posterior over one period with the command that was applied
+   (the controller's ``center``), each member with its own parameters
+   (``ensemble_model.forecast``); on the first cycle, the prior ensemble drawn around y_k;
+2. analyse: the ETKF update on y_k (``estimator.analyse``), giving the posterior and the NIS;
+3. control: the controller's own cycle from the posterior mean state, its forecast member e
+   carrying parameter member e mod E_f (``forecast.make_forecast(parametric=True)``), so that
+   the gain is taken over the parameter posterior, not one guess.
+
+The filter's ensemble rides in the controller's state (``EstimatingState``), through the host
+with the command, as every controller's state does (``cycle_call.jit_cycle``).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .ensemble_model import EnsembleState, forecast, init, make_member_step, physical
+from .estimation_settings import EstimationSettings
+from .estimator import analyse, ensemble_mean, parameter_stats
+from .integrate import TABLEAUS
+from .model import Vehicle
+from .state import free_joint_to_state, state_to_free_joint
+
+
+FILTER_STREAM = 0x0E5F   # folded into the cycle's key for the filter's own draws
+
+
+class EstimatingState(NamedTuple):
+    control: object        # the controller's own state (``ControllerState``)
+    members: jax.Array     # (E_f, 12) the filter's posterior members at the last cycle
+    theta: jax.Array       # (E_f, P) their parameters
+    started: jax.Array     # () 0 before the first analysis, then 1
+
+
+class Estimate(NamedTuple):
+    """What a cycle's analysis gives the run (``CycleInfo.estimate``)."""
+    state: jax.Array       # (12,) the posterior mean state
+    params: jax.Array      # (P,) the parameters' posterior mean
+    params_std: jax.Array  # (P,) and their spread
+    nis: jax.Array         # () the normalised innovation squared of this analysis
+
+
+def initial_state(control_state, settings: EstimationSettings, members: int):
+    """The state before the first cycle: the filter's ensemble is drawn on the first analysis."""
+    P = len(settings.params.columns)
+    dtype = np.asarray(control_state.center).dtype
+    return EstimatingState(control_state, np.zeros((members, 12), dtype),
+                           np.zeros((members, P), dtype), np.zeros((), dtype))
+
+
+def estimating_cycle(inner: Callable, vehicle: Vehicle, settings: EstimationSettings,
+                     control_period: float, max_dt: float, integrator: str,
+                     members: int) -> Callable:
+    """``cycle(state: EstimatingState, qpos, qvel, goal, key)`` around the controller's
+    ``inner(state, qpos, qvel, goal, key, phys)`` (module docstring)."""
+    params, m = settings.params, settings.observed
+    step = make_member_step(vehicle, control_period, min(max_dt, control_period),
+                            integrator if integrator in TABLEAUS else "rk4")
+    qa, va = vehicle.qpos_adr, vehicle.qvel_adr
+    qpos0 = np.asarray(vehicle.model.qpos0)
+    nv = vehicle.model.nv
+    r = np.asarray(settings.obs_noise, float)                  # (m,)
+
+    def cycle(state: EstimatingState, qpos, qvel, goal, key):
+        # The controller keeps the cycle's key, so that with a perfect estimate it draws what
+        # it draws without a filter; the filter's draws come from a key folded off it.
+        k_init, k_walk = jax.random.split(jax.random.fold_in(key, FILTER_STREAM))
+        y = free_joint_to_state(qpos[qa:qa + 7], qvel[va:va + 6])           # (12,)
+        # the first cycle's prior: around the measurement (unobserved variables at rest)
+        x0 = jnp.where(jnp.arange(12) < m, y, 0.0)
+        fresh = init(params, x0, k_init, members)
+        last = EnsembleState(state.members, state.theta)
+        moved = forecast(last, state.control.center, k_walk, step, params, control_period)
+        prior = jax.tree.map(lambda a, b: jnp.where(state.started > 0, a, b), moved, fresh)
+        post, nis = analyse(prior, y[:m], r, settings.observe, inflation=settings.inflation)
+        x_mean, theta_mean = ensemble_mean(post)                              # (12,), (P,)
+        q7, v6 = state_to_free_joint(x_mean)
+        plan_qpos = jnp.asarray(qpos0, qpos.dtype).at[qa:qa + 7].set(q7)
+        plan_qvel = jnp.zeros(nv, qvel.dtype).at[va:va + 6].set(v6)
+        # plan with the parameters' posterior mean, or member e of the controls with member e
+        # of the filter (``plan_with``)
+        theta = theta_mean[None] if settings.plan_with == "mean" else post.theta
+        ctrl, control, info = inner(state.control, plan_qpos, plan_qvel, goal, key,
+                                    physical(params, theta))
+        _, theta_std = parameter_stats(post)
+        estimate = Estimate(x_mean, theta_mean, theta_std, nis)
+        new_state = EstimatingState(control, post.members, post.theta,
+                                    jnp.ones((), state.started.dtype))
+        return ctrl, new_state, info._replace(estimate=estimate)
+
+    return cycle

@@ -1,0 +1,239 @@
+"""The estimator's settings as plain data: what is estimated, what is observed, how noisy.
+
+Checked when a ``RunConfig`` is validated, without importing JAX or MJX (as
+``world_settings`` is for the world). The config keys:
+
+* ``estimator``: ``"none"`` (the controller sees the measurement, with the model's nominal
+  parameters) or ``"enkf"`` (``estimator.analyse`` on the forecast's engine, every period);
+* ``estimate``: names of ``PARAMETERS`` augmented to the state, in the order of theta;
+* ``observe``: ``"state"`` (all 12 variables) or ``"pose"`` (position and attitude);
+* ``obs_noise``: the filter's observation-noise std where the sensor has none, per group
+  (``SENSOR_GROUPS``) or one number for all; elsewhere R is the sensor's white-noise sigma;
+* ``estimator_options``: the prior spreads and random-walk rates of ``EstimatorParams``, and
+  ``ensemble`` (the filter's members; default the controller's), ``inflation``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import UserError
+from .world_settings import SENSOR_GROUPS, SensorNoise
+
+ESTIMATORS = ("none", "enkf")
+OBSERVE = {"state": 12, "pose": 6}   # observed variables: the first 12 or 6 (position, attitude)
+
+# The canonical physical parameters, (E, 11): what the MJX step reads, whatever is estimated.
+PHYSICAL = ("force_x", "force_y", "force_z",      # N, world frame, at the vehicle's COM
+            "torque_x", "torque_y", "torque_z",   # N m, body frame
+            "mass_scale",                         # x body_mass and body_inertia
+            "thrust_scale",                       # x actuator_gear (force and reaction torque)
+            "com_x", "com_y", "com_z")            # m, body_ipos offset in the body frame
+NOMINAL = np.array([0.0] * 6 + [1.0, 1.0] + [0.0] * 3)   # (11,) the model as loaded
+
+
+class Block(NamedTuple):
+    """One name of ``estimate``: its columns of ``PHYSICAL`` and the settings of its spread."""
+    columns: tuple[int, ...]      # indices into PHYSICAL
+    std: tuple[str, ...]          # EstimatorParams field giving each column's prior std
+    rate: tuple[str, ...]         # ... and its random-walk rate (per sqrt(s))
+
+
+PARAMETERS = {
+    "wrench": Block((0, 1, 2, 3, 4, 5), ("force_std",) * 3 + ("torque_std",) * 3,
+                    ("force_rate",) * 3 + ("torque_rate",) * 3),
+    "mass": Block((6,), ("mass_std",), ("mass_rate",)),
+    "thrust": Block((7,), ("thrust_std",), ("thrust_rate",)),
+    "com": Block((8, 9, 10), ("com_std",) * 3, ("com_rate",) * 3),
+}
+
+
+def groups(four) -> np.ndarray:
+    """Per-group values (position, attitude, velocity, rate) -> (12,)."""
+    return np.repeat(np.asarray(four, dtype=float), 3)
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    """Prior spreads (std of the initial ensemble) and random-walk rates (std per sqrt(s)).
+
+    Defaults for the paper's 2 kg quadrotor (weight 19.6 N): a force prior of 1 N is a 5 % mass
+    error's weight; a torque of 0.1 N m is a 2 cm COM offset's; the rates let a parameter drift
+    by ~one prior std in a minute or more, slow against the 0.25 s period, so that the filter
+    averages many measurements yet follows a change (a payload, wind).
+    """
+
+    estimate: tuple[str, ...] = ("wrench",)   # names of PARAMETERS, in the order of theta
+    force_std: float = 1.0         # N
+    torque_std: float = 0.1        # N m
+    mass_std: float = 0.1          # scale
+    thrust_std: float = 0.05       # scale
+    com_std: float = 0.02          # m
+    force_rate: float = 0.1        # N / sqrt(s)
+    torque_rate: float = 0.01      # N m / sqrt(s)
+    mass_rate: float = 0.005       # 1 / sqrt(s)
+    thrust_rate: float = 0.005     # 1 / sqrt(s)
+    com_rate: float = 0.001        # m / sqrt(s)
+    # The 12-state: prior std and additive process noise, per group (position m, attitude rad,
+    # velocity m/s, Euler-angle rate rad/s). The process noise stands for the forecast's own
+    # error (integration, unmodelled dynamics); zero position/attitude noise: those are
+    # integrals of the velocities, which carry it.
+    state_std: tuple[float, float, float, float] = (0.01, 0.01, 0.01, 0.01)
+    state_rate: tuple[float, float, float, float] = (0.0, 0.0, 0.01, 0.01)
+
+    def __post_init__(self):
+        estimate = (self.estimate,) if isinstance(self.estimate, str) else tuple(self.estimate)
+        object.__setattr__(self, "estimate", estimate)
+        known = ", ".join(PARAMETERS)
+        for name in estimate:
+            if name not in PARAMETERS:
+                raise UserError(f"estimate: unknown parameter {name!r} (known: {known})")
+        if len(set(estimate)) != len(estimate):
+            raise UserError(f"estimate: a parameter is named twice in {list(estimate)}")
+        for f in fields(self):
+            if f.name == "estimate":
+                continue
+            value = getattr(self, f.name)
+            values = tuple(value) if isinstance(value, (tuple, list)) else (value,)
+            if f.name.startswith("state_"):
+                if len(values) != 4:
+                    raise UserError(f"{f.name}: 4 values (position, attitude, velocity, "
+                                    f"rate), got {len(values)}")
+                object.__setattr__(self, f.name, tuple(float(v) for v in values))
+            positive = f.name.endswith("_std")
+            for v in values:
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                        math.isfinite(v) and (v > 0 if positive else v >= 0)):
+                    need = "> 0" if positive else ">= 0"
+                    raise UserError(f"{f.name} must be finite and {need}, got {v!r}")
+
+    @property
+    def columns(self) -> tuple[int, ...]:
+        """theta's columns in PHYSICAL, (P,)."""
+        return tuple(c for name in self.estimate for c in PARAMETERS[name].columns)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """theta's column names (the ``params`` of a trajectory), (P,)."""
+        return tuple(PHYSICAL[c] for c in self.columns)
+
+    def _per_column(self, which: str) -> np.ndarray:
+        return np.array([getattr(self, f) for name in self.estimate
+                         for f in getattr(PARAMETERS[name], which)], dtype=float)
+
+    @property
+    def theta_std(self) -> np.ndarray:
+        return self._per_column("std")           # (P,)
+
+    @property
+    def theta_rate(self) -> np.ndarray:
+        return self._per_column("rate")          # (P,)
+
+
+# estimator_options beside EstimatorParams' own fields
+FILTER_OPTIONS = ("ensemble", "inflation", "plan_with")
+PLAN_WITH = ("mean", "members")   # the parameters the controller's forecast members carry
+
+
+@dataclass(frozen=True)
+class EstimationSettings:
+    """The estimator of a run, checked; ``kind == "none"`` is the identity estimator."""
+
+    kind: str = "none"
+    params: EstimatorParams = EstimatorParams()
+    observe: str = "state"
+    obs_noise: tuple[float, ...] = ()   # (m,) std of the observed variables: R = diag(r^2)
+    ensemble: int | None = None         # the filter's members (None: the controller's E)
+    inflation: float = 1.0              # multiplies the prior anomalies before each analysis
+    plan_with: str = "mean"             # the controller's members all carry the posterior mean
+                                        # parameters, or "members": member e the filter's e
+
+    @property
+    def on(self) -> bool:
+        return self.kind != "none"
+
+    @property
+    def observed(self) -> int:
+        return OBSERVE[self.observe]
+
+    def members(self, controller_ensemble: int) -> int:
+        return self.ensemble or controller_ensemble
+
+    @classmethod
+    def from_config(cls, config) -> "EstimationSettings":
+        """The settings of ``config``'s estimator keys; a bad one is one ``UserError`` line."""
+        def bad(msg):
+            raise UserError(f"invalid configuration: {msg}")
+
+        if config.estimator not in ESTIMATORS:
+            bad(f"estimator must be one of {', '.join(ESTIMATORS)}, got {config.estimator!r}")
+        if config.observe not in OBSERVE:
+            bad(f"observe must be one of {', '.join(OBSERVE)}, got {config.observe!r}")
+        options = dict(config.estimator_options or {})
+        own = {f.name for f in fields(EstimatorParams)} - {"estimate"}
+        unknown = sorted(set(options) - own - set(FILTER_OPTIONS))
+        if unknown:
+            bad(f"unknown estimator_options: {', '.join(unknown)} "
+                f"(known: {', '.join(sorted(own | set(FILTER_OPTIONS)))})")
+        try:
+            params = EstimatorParams(estimate=tuple(config.estimate),
+                                     **{k: v for k, v in options.items() if k in own})
+        except UserError as exc:
+            bad(str(exc))
+        ensemble = options.get("ensemble")
+        if ensemble is not None and (isinstance(ensemble, bool) or not isinstance(ensemble, int)
+                                     or ensemble < 2):
+            bad(f"estimator_options ensemble must be an integer >= 2, got {ensemble!r}")
+        inflation = options.get("inflation", 1.0)
+        if isinstance(inflation, bool) or not isinstance(inflation, (int, float)) or not (
+                math.isfinite(inflation) and inflation >= 1):
+            bad(f"estimator_options inflation must be a number >= 1, got {inflation!r}")
+        plan_with = options.get("plan_with", "mean")
+        if plan_with not in PLAN_WITH:
+            bad(f"estimator_options plan_with must be one of {', '.join(PLAN_WITH)}, "
+                f"got {plan_with!r}")
+        m = OBSERVE[config.observe]
+        r = observation_noise(config)[:m]
+        if config.estimator != "none" and not np.all(r > 0):
+            missing = [g for g, v in zip(SENSOR_GROUPS, r[::3]) if not v > 0]
+            bad(f"estimator {config.estimator} needs an observation noise for "
+                f"{', '.join(missing)}: set sensor_noise, or obs_noise for a noise-free "
+                "measurement (the filter's tolerance)")
+        return cls(kind=config.estimator, params=params, observe=config.observe,
+                   obs_noise=tuple(float(v) for v in r), ensemble=ensemble,
+                   inflation=float(inflation), plan_with=plan_with)
+
+
+def observation_noise(config) -> np.ndarray:
+    """(12,) the filter's observation-noise std: the sensor's white-noise sigma (its bias walk
+    is not part of R), and ``obs_noise`` (per group, or one number) where the sensor has none:
+    a finite tolerance for an exact measurement."""
+    sensor = np.asarray(SensorNoise().sigma if config.sensor_noise is None
+                        else SensorNoise.parse(config.sensor_noise).sigma, float)
+    given = config.obs_noise
+    if given is None:
+        return sensor
+    if isinstance(given, (int, float)) and not isinstance(given, bool):
+        given = {g: given for g in SENSOR_GROUPS}
+    if not isinstance(given, dict):
+        raise UserError(f"invalid configuration: obs_noise must be a number or an object of "
+                        f"{', '.join(SENSOR_GROUPS)}, got {given!r}")
+    unknown = sorted(set(given) - set(SENSOR_GROUPS))
+    if unknown:
+        raise UserError(f"invalid configuration: unknown obs_noise keys {unknown} "
+                        f"(known: {', '.join(SENSOR_GROUPS)})")
+    r = sensor.copy()
+    for i, g in enumerate(SENSOR_GROUPS):
+        if g in given:                  # checked everywhere, used where the sensor is exact
+            v = given[g]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                    math.isfinite(v) and v > 0):
+                raise UserError(f"invalid configuration: obs_noise.{g} must be a positive "
+                                f"number, got {v!r}")
+            r[3 * i:3 * i + 3] = np.where(sensor[3 * i:3 * i + 3] > 0,
+                                          sensor[3 * i:3 * i + 3], v)
+    return r

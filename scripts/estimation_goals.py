@@ -1,0 +1,117 @@
+"""The estimator's goals, flown: each case without and with ``estimator="enkf"``, one row each.
+
+    python scripts/estimation_goals.py [--cases climb-payload waypoints-mass ...] [--seeds 1]
+        [--controllers empc] [--out docs/bench/estimation-goals.jsonl]
+
+Cases (the paper's quadrotor unless said; errors are of the true state):
+
+* ``climb-payload``: Experiment 1, plant mass x1.2. Goal: settles <= 20 s, final error <= 5 mm.
+* ``waypoints-mass``: Experiment 2, plant mass x1.1 and thrust x0.95. Goal: 5 waypoints.
+* ``hover-wind``: hold in 3 m/s of wind, the ``px4`` sensor. Goal: RMS error, last 20 s <= 2 cm.
+* ``hexa-rotor-out``: the hexarotor loses rotor 0 at 20 s. Goal: within 10 cm from 30 s on.
+* ``twin-noise``: Experiment 1, the identical twin measured with the px4 preset's white noise
+  (no bias walk). Goal: the time-averaged NIS inside its 95 % chi-square band.
+* ``twin-exact``: Experiment 1, the identical twin, exact measurements. Goal: the flown track
+  within 1 mm of ``estimator="none"``'s.
+
+A noise-free measurement gets the filter's tolerance ``obs_noise`` = 1e-3 (m, rad, m/s, rad/s).
+Prints a Markdown table; ``--out`` also writes one JSON row per run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+
+import numpy as np
+
+from empc_mj import runtime
+from empc_mj.metrics import compute_metrics
+from empc_mj.scenarios import default_config
+from empc_mj.simulate import simulate
+
+ENKF = {"estimator": "enkf", "obs_noise": 1e-3}
+WHITE_PX4 = {"position": 0.02, "attitude": 0.01, "velocity": 0.05, "rate": 0.015}
+CASES = {
+    "climb-payload": ("climb-payload", {}),
+    "waypoints-mass": ("waypoints", {"plant_scale": {"mass": 1.1, "thrust": 0.95}}),
+    "hover-wind": ("hover-wind", {"sensor_noise": "px4"}),
+    "hexa-rotor-out": ("hexa-rotor-out", {}),
+    "twin-noise": ("climb", {"sensor_noise": WHITE_PX4}),
+    "twin-exact": ("climb", {}),
+}
+
+
+def goal(case: str, m: dict, result, reference) -> tuple[str, bool]:
+    """(the goal's number as text, whether it is met) for one run."""
+    t, x = result.trajectory.t, result.trajectory.state
+    if case == "climb-payload":
+        s = m["settle_time_s"]
+        return (f"settle {s if s is None else round(s, 2)} s, final {m['final_pos_err_m']:.2e} m",
+                s is not None and s <= 20 and m["final_pos_err_m"] <= 5e-3)
+    if case == "waypoints-mass":
+        return f"{m['waypoints_reached']} waypoints", m["waypoints_reached"] >= 5
+    if case == "hover-wind":
+        return f"RMS {m['rms_pos_err_m']:.3g} m", m["rms_pos_err_m"] <= 0.02
+    if case == "hexa-rotor-out":
+        after = t >= 30.0
+        worst = (float(np.linalg.norm(x[after, :3] - result.trajectory.goal[after, :3],
+                                      axis=1).max()) if after.any() else float("inf"))
+        return f"max {worst:.3g} m after 30 s", result.status == "ok" and worst <= 0.1
+    if case == "twin-noise":
+        if m.get("nis_mean") is None:
+            return "no filter", False
+        lo, hi = m["nis_band_95"]
+        return (f"NIS {m['nis_mean']:.2f} in [{lo:.2f}, {hi:.2f}]", bool(m["nis_consistent"]))
+    if case == "twin-exact":
+        if reference is None or len(reference) != len(x):
+            return "no reference", False
+        d = float(np.abs(x[:, :3] - reference[:, :3]).max())
+        return f"max {d:.2e} m from none", d <= 1e-3
+    raise ValueError(case)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    p.add_argument("--controllers", nargs="+", default=["empc"])
+    p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--out", help="JSON rows to this file")
+    args = p.parse_args()
+    runtime.use_cpu_cores()
+    runtime.enable_compilation_cache()
+    rows = []
+    print("| case | controller | estimator | seed | goal | met | real time |")
+    print("|---|---|---|---|---|---|---|")
+    for case in args.cases:
+        scenario, changes = CASES[case]
+        for controller in args.controllers:
+            for seed in range(args.seeds):
+                reference = None
+                for estimator in ("none", "enkf"):
+                    extra = ENKF if estimator == "enkf" else {}
+                    config = dataclasses.replace(default_config(scenario), **changes, **extra,
+                                                 controller=controller, seed=seed,
+                                                 record=False, figures=False).validated()
+                    result = simulate(config)
+                    m = compute_metrics(result.trajectory, config,
+                                        wall_time_s=result.wall_time_s,
+                                        waypoints_reached=result.waypoints_reached)
+                    text, met = goal(case, m, result, reference)
+                    if estimator == "none":
+                        reference = result.trajectory.state
+                    rtf = m["real_time_factor"]
+                    print(f"| {case} | {controller} | {estimator} | {seed} | {text} | "
+                          f"{'yes' if met else 'no'} | {rtf:.1f}x |", flush=True)
+                    rows.append({"case": case, "controller": controller, "seed": seed,
+                                 "estimator": estimator, "status": result.status,
+                                 "goal": text, "met": met, "metrics": m})
+    if args.out:
+        with open(args.out, "w") as f:
+            for row in rows:
+                f.write(json.dumps(row) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,131 @@
+"""Estimation in the closed loop (``estimator="enkf"``): the settings, the one compiled call,
+the outputs, and the goals that are cheap to fly, against physics and against ``"none"``.
+
+One estimating EMPC (Experiment 1's E, horizon and period; obs_noise 1e-3) is compiled once and
+flies the identical twin and ``climb-payload``; the CLI runs are short.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from test_record import read_rrd
+
+from empc_mj.cli import main
+from empc_mj.config import RunConfig
+from empc_mj.estimation_settings import EstimationSettings, observation_noise
+from empc_mj.figures import ESTIMATION_FIGURE
+from empc_mj.scenarios import default_config
+from empc_mj.simulate import simulate
+
+ENKF = {"estimator": "enkf", "obs_noise": 1e-3}
+G = 9.81
+
+
+def enkf(scenario: str, **changes) -> RunConfig:
+    return dataclasses.replace(default_config(scenario), **ENKF, **changes).validated()
+
+
+@pytest.fixture(scope="module")
+def twin():
+    """Experiment 1 flown by the identical twin, without and with the filter."""
+    return simulate(default_config("climb")), simulate(enkf("climb"))
+
+
+@pytest.fixture(scope="module")
+def payload():
+    return simulate(enkf("climb-payload"))
+
+
+# --- settings ------------------------------------------------------------------------------------
+
+def test_settings_take_r_from_the_sensor_and_obs_noise_where_it_is_exact():
+    px4 = default_config("waypoints-noisy")
+    r = observation_noise(dataclasses.replace(px4, obs_noise=0.5))
+    assert np.allclose(r, np.repeat([0.02, 0.01, 0.05, 0.015], 3))   # the sensor's own sigma
+    partial = dataclasses.replace(default_config("climb"), estimator="enkf",
+                                  sensor_noise={"position": 0.02},
+                                  obs_noise={"attitude": 1e-3, "velocity": 0.1, "rate": 0.2})
+    s = EstimationSettings.from_config(partial)
+    assert np.allclose(s.obs_noise, np.repeat([0.02, 1e-3, 0.1, 0.2], 3))
+    pose = EstimationSettings.from_config(dataclasses.replace(partial, observe="pose"))
+    assert pose.observed == 6 and len(pose.obs_noise) == 6
+    assert EstimationSettings.from_config(default_config("climb")).on is False
+
+
+@pytest.mark.parametrize("setting, words", [
+    ('estimate=["wrench", "drag"]', "unknown parameter 'drag'"),
+    ('estimator="ukf"', "estimator must be one of none, enkf"),
+    ('estimator="enkf"', "needs an observation noise for position, attitude, velocity, rate"),
+    ('observe="imu"', "observe must be one of state, pose"),
+    ('obs_noise={"position": -1}', "obs_noise.position must be a positive number"),
+    ('estimator_options={"force_sd": 1}', "unknown estimator_options: force_sd"),
+    ('estimator_options={"force_std": 0}', "force_std must be finite and > 0"),
+    ('estimator_options={"plan_with": "best"}', "plan_with must be one of mean, members"),
+])
+def test_bad_estimator_input_is_one_line_exit_2(setting, words, tmp_path, capsys):
+    assert main(["run", "climb", "--out", str(tmp_path / "r"), "-q", "--set", setting]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and words in err, err
+    assert not (tmp_path / "r").exists()          # refused before a run folder is made
+
+
+# --- the closed loop ---------------------------------------------------------------------------
+
+def test_identical_twin_with_the_filter_flies_as_without(twin):
+    """Exact measurements and a filter tolerance of 1 mm: the posterior mean sits within
+    ~1e-4 m of the truth and the wrench estimate within ~0.05 N of zero, so the flight stays
+    within the issue's 1 mm of the filter-free one."""
+    none, with_filter = twin
+    assert none.status == with_filter.status == "ok"
+    d = np.abs(none.trajectory.state[:, :3] - with_filter.trajectory.state[:, :3]).max()
+    assert d <= 1e-3, d
+    est = with_filter.trajectory
+    assert np.abs(est.estimate[:, :3] - est.state[:, :3]).max() < 2e-3
+    assert np.all(np.abs(est.params[-1, :3]) < 3 * est.params_std[-1, :3] + 1e-3)
+
+
+def test_the_filter_finds_the_payload_and_the_climb_settles(payload):
+    """Plant mass x1.2: the missing weight 0.2 m g (3.92 N on the 2 kg model) is found as a
+    downward force within three posterior sigmas, and EMPC, planning with it, settles inside
+    the goals (<= 20 s, final <= 5 mm) where without it it hovers 4.9 m low."""
+    traj = payload.trajectory
+    assert payload.status == "ok"
+    weight_deficit = 0.2 * payload.vehicle.mass * G
+    fz, sd = traj.params[-1, 2], traj.params_std[-1, 2]
+    assert abs(fz + weight_deficit) < 3 * sd, (fz, sd)
+    err = np.linalg.norm(traj.state[:, :3] - traj.goal[:, :3], axis=1)
+    settled = np.flatnonzero(err > 0.01)
+    settle_t = traj.t[settled[-1] + 1] if settled.size else 0.0
+    assert settle_t <= 20.0 and err[-1] <= 5e-3, (settle_t, err[-1])
+
+
+def test_one_compiled_call_per_cycle(payload):
+    """Estimation and control share one compiled program, compiled once for the run."""
+    from empc_mj.controllers import build_controller
+    controller = build_controller(payload.config, payload.vehicle)
+    programs = controller.compiled()
+    assert len(programs) == 1 and programs[0]._cache_size() == 1
+
+
+def test_cli_run_writes_the_estimate_its_figure_and_recording(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "climb-payload", "--out", str(out), "-q", "--duration", "2",
+                 "--set", 'estimator="enkf"', "--set", "obs_noise=0.001"]) == 0
+    with np.load(out / "trajectory.npz") as f:
+        K = len(f["t"])
+        assert f["estimate"].shape == (K, 12) and f["nis"].shape == (K,)
+        assert f["params"].shape == f["params_std"].shape == (K, 6)
+        assert np.all(np.isfinite(f["params"])) and np.all(f["params_std"] > 0)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["params_final"]) == {"force_x", "force_y", "force_z",
+                                            "torque_x", "torque_y", "torque_z"}
+    assert len(metrics["nis_band_95"]) == 2 and metrics["estimate_rms_pos_err_m"] < 0.01
+    assert (out / "figures" / ESTIMATION_FIGURE).is_file()
+    _, entities = read_rrd(out / "recording.rrd")
+    for path in ("/world/estimate", "/plots/params/force_z/mean",
+                 "/plots/params/force_z/plus_2sd", "/plots/nis", "/plots/state/z/estimate"):
+        assert path in entities, path
