@@ -166,7 +166,7 @@ def main(argv=None) -> int:
         if (wait, reader) != (options.result_wait, options.pinned_read) and (
                 reader == "asarray" or compiled.output_shardings[0].memory_kind == "pinned_host"):
             other = EMPC(vehicle, spec, params, dataclasses.replace(
-                options, result_wait=wait, pinned_read=reader))
+                options, result_wait=wait, pinned_read=reader), estimation)
             ctrl = step_with(other)[0]
             print(f"step with RESULT_WAIT {wait}, PINNED_READ {reader} gives the same command: "
                   f"{np.array_equal(ctrl, ctl.step(state, qpos, qvel, goal, key)[0])}")

@@ -1,7 +1,7 @@
 """The estimator's goals, flown: each case without and with ``estimator="enkf"``, one row each.
 
     python scripts/estimation_goals.py [--cases climb-payload waypoints-mass ...] [--seeds 1]
-        [--controllers empc] [--out docs/bench/estimation-goals.jsonl]
+        [--controllers empc] [--controller-options JSON] [--out FILE.jsonl]
 
 Cases (the paper's quadrotor unless said; errors are of the true state):
 
@@ -10,9 +10,12 @@ Cases (the paper's quadrotor unless said; errors are of the true state):
 * ``hover-wind``: hold in 3 m/s of wind, the ``px4`` sensor. Goal: RMS error, last 20 s <= 2 cm.
 * ``hexa-rotor-out``: the hexarotor loses rotor 0 at 20 s. Goal: within 10 cm from 30 s on.
 * ``twin-noise``: Experiment 1, the identical twin measured with the px4 preset's white noise
-  (no bias walk). Goal: the time-averaged NIS inside its 95 % chi-square band.
+  (no bias walk), the filter's process noise a tenth of the defaults (``CONSISTENT``: the twin
+  has none). Goal: the time-averaged NIS inside its 95 % chi-square band.
 * ``twin-exact``: Experiment 1, the identical twin, exact measurements. Goal: the flown track
   within 1 mm of ``estimator="none"``'s.
+* ``waypoints-noisy``: Experiment 2 on the ``px4`` sensor (no goal of the issue's: the world
+  table's row). Shown: waypoints reached, cross-track RMS.
 
 A noise-free measurement gets the filter's tolerance ``obs_noise`` = 1e-3 (m, rad, m/s, rad/s).
 Prints a Markdown table; ``--out`` also writes one JSON row per run.
@@ -32,14 +35,18 @@ from empc_mj.scenarios import default_config
 from empc_mj.simulate import simulate
 
 ENKF = {"estimator": "enkf", "obs_noise": 1e-3}
+# The twin has no process noise: the filter's own, a tenth of the defaults' (state) and of the
+# random walks (wrench), is what a consistent filter of it assumes.
+CONSISTENT = {"state_rate": [0.0, 0.0, 1e-3, 1e-3], "force_rate": 0.01, "torque_rate": 0.001}
 WHITE_PX4 = {"position": 0.02, "attitude": 0.01, "velocity": 0.05, "rate": 0.015}
 CASES = {
     "climb-payload": ("climb-payload", {}),
     "waypoints-mass": ("waypoints", {"plant_scale": {"mass": 1.1, "thrust": 0.95}}),
     "hover-wind": ("hover-wind", {"sensor_noise": "px4"}),
     "hexa-rotor-out": ("hexa-rotor-out", {}),
-    "twin-noise": ("climb", {"sensor_noise": WHITE_PX4}),
+    "twin-noise": ("climb", {"sensor_noise": WHITE_PX4}),   # + CONSISTENT
     "twin-exact": ("climb", {}),
+    "waypoints-noisy": ("waypoints-noisy", {}),
 }
 
 
@@ -64,6 +71,10 @@ def goal(case: str, m: dict, result, reference) -> tuple[str, bool]:
             return "no filter", False
         lo, hi = m["nis_band_95"]
         return (f"NIS {m['nis_mean']:.2f} in [{lo:.2f}, {hi:.2f}]", bool(m["nis_consistent"]))
+    if case == "waypoints-noisy":
+        ct = m.get("cross_track_rms_m")
+        return (f"{m['waypoints_reached']} waypoints, cross-track RMS "
+                f"{'n/a' if ct is None else f'{ct:.3g} m'}", m["waypoints_reached"] >= 5)
     if case == "twin-exact":
         if reference is None or len(reference) != len(x):
             return "no reference", False
@@ -77,6 +88,9 @@ def main() -> None:
     p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     p.add_argument("--controllers", nargs="+", default=["empc"])
     p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--controller-options", type=json.loads, default={},
+                   help="controller_options (JSON) for every controller but empc, e.g. "
+                        "'{\"noise_scale\": 20}'")
     p.add_argument("--out", help="JSON rows to this file")
     args = p.parse_args()
     runtime.use_cpu_cores()
@@ -91,8 +105,12 @@ def main() -> None:
                 reference = None
                 for estimator in ("none", "enkf"):
                     extra = ENKF if estimator == "enkf" else {}
+                    if estimator == "enkf" and case == "twin-noise":
+                        extra = {**extra, "estimator_options": CONSISTENT}
+                    options = {} if controller == "empc" else args.controller_options
                     config = dataclasses.replace(default_config(scenario), **changes, **extra,
                                                  controller=controller, seed=seed,
+                                                 controller_options=options,
                                                  record=False, figures=False).validated()
                     result = simulate(config)
                     m = compute_metrics(result.trajectory, config,

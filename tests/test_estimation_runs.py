@@ -18,6 +18,7 @@ from empc_mj.cli import main
 from empc_mj.config import RunConfig
 from empc_mj.estimation_settings import EstimationSettings, observation_noise
 from empc_mj.figures import ESTIMATION_FIGURE
+from empc_mj.metrics import settle_time
 from empc_mj.scenarios import default_config
 from empc_mj.simulate import simulate
 
@@ -98,9 +99,8 @@ def test_the_filter_finds_the_payload_and_the_climb_settles(payload):
     fz, sd = traj.params[-1, 2], traj.params_std[-1, 2]
     assert abs(fz + weight_deficit) < 3 * sd, (fz, sd)
     err = np.linalg.norm(traj.state[:, :3] - traj.goal[:, :3], axis=1)
-    settled = np.flatnonzero(err > 0.01)
-    settle_t = traj.t[settled[-1] + 1] if settled.size else 0.0
-    assert settle_t <= 20.0 and err[-1] <= 5e-3, (settle_t, err[-1])
+    settle_t = settle_time(traj.t, err)                 # within 5 cm from then on
+    assert settle_t is not None and settle_t <= 20.0 and err[-1] <= 5e-3, (settle_t, err[-1])
 
 
 def test_one_compiled_call_per_cycle(payload):
