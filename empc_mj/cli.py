@@ -38,7 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", nargs="?", help=f"one of: {', '.join(SCENARIOS)}")
     r.add_argument("--config", help="a config.json to re-run (options below override it)")
     r.add_argument("--model", help="MJCF file of the multirotor (default: the paper's quadrotor)")
-    r.add_argument("--controller", help="controller: empc (default) or a baseline")
+    r.add_argument("--controller", help="controller: empc (default), a sampling baseline "
+                   "(mppi, ps, cem) or nmpc (CasADi, the peers extra)")
     r.add_argument("--ensemble", "-E", type=int, help="ensemble size E")
     r.add_argument("--seed", type=int, help="PRNG seed")
     r.add_argument("--duration", type=float, help="simulated seconds")
@@ -83,10 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("list", help="list scenarios and shipped models")
 
-    c = sub.add_parser("compare", help="EMPC vs the sampling baselines over seeds; writes "
-                       "runs/compare-<timestamp>/ (table.md, results.json, plots)")
+    c = sub.add_parser("compare", help="EMPC vs the sampling baselines and NMPC over seeds; "
+                       "writes runs/compare-<timestamp>/ (table.md, results.json, plots)")
     c.add_argument("--scenarios", default="climb,waypoints", help="comma-separated scenarios")
-    c.add_argument("--controllers", default="empc,mppi,ps,cem",
+    c.add_argument("--controllers", default="empc,mppi,ps,cem,nmpc",
                    help="comma-separated controllers")
     c.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per scenario x controller")
     c.add_argument("--model", help="MJCF file of the multirotor (default: the paper's quadrotor)")
@@ -94,8 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--ensemble", "-E", type=int, help="ensemble size E (default: the scenario's)")
     c.add_argument("--out", help="output folder (default runs/compare-<timestamp>/)")
     c.add_argument("--option", action="append", default=[], metavar="CONTROLLER.KEY=VALUE",
-                   help="a baseline's controller_options entry, VALUE in JSON "
-                        "(e.g. --option ps.noise_scale=30; '*.KEY=VALUE' for every baseline)")
+                   help="a controller's controller_options entry, VALUE in JSON "
+                        "(e.g. --option ps.noise_scale=30; '*.KEY=VALUE' for every sampling "
+                        "baseline)")
     c.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     return p
 

@@ -17,7 +17,12 @@ Quantities per run (``run_quantities``, all recomputable from ``trajectory.npz``
 settle time (``metrics.settle_time``, < 0.05 m for good), max overshoot and final position error
 (``metrics.compute_metrics``), control effort sum_k ||u_k - trim||^2 dT (``metrics.control_effort``), and
 for waypoint scenarios waypoints reached and cross-track RMS. The cycle time is the median wall
-time between successive cycles after the first (which carries the compile), plant step included.
+time between successive cycles after the first (which carries the compile), plant step included;
+the solve time, the median and 99th percentile of the controller's own step (the command path:
+NMPC's NLP solve, the others' compiled cycle; ``solve_stats.Timed``); and for NMPC the fraction
+of cycles whose solve converged (n/a for the sampling controllers, which have no solver).
+NMPC (``nmpc.py``) shares the objective and horizon, not the forecast: its budget is one
+shooting trajectory (with its derivatives) per solver iteration.
 """
 
 from __future__ import annotations
@@ -45,6 +50,9 @@ QUANTITIES = (
     ("rms_pos_err_m", "RMS error, last 20 s [m]", "{:.3g}", "single"),
     ("control_effort", "effort Σ‖u−trim‖²δT [N²s]", "{:.3g}", "all"),
     ("cycle_time_ms", "cycle time [ms]", "{:.3g}", "all"),
+    ("solve_time_ms_median", "solve time median [ms]", "{:.3g}", "all"),
+    ("solve_time_ms_p99", "solve time p99 [ms]", "{:.3g}", "all"),
+    ("solver_success_rate", "solves converged", "{:.4g}", "all"),
 )
 NEAR_M = 1.0     # a run "held" if it ends within this distance of the goal in force
 
@@ -123,8 +131,12 @@ def table_markdown(results: dict) -> str:
              f"runs ending within {NEAR_M:g} m of the goal in force (a run that tipped over and "
              "flew away is 'ok' but not 'held'). Every controller runs the same MJX forecast, "
              "first-guess sampling and objective; the budget column is forecast rollouts per "
-             "control cycle × horizon steps (control periods per rollout). Cycle time: median "
-             "wall time between cycles after the first (compile), plant step included.", ""]
+             "control cycle × horizon steps (control periods per rollout). nmpc shares the "
+             "objective and horizon but solves them with CasADi over its own model of the "
+             "dynamics: one shooting trajectory per solver iteration. Cycle time: median "
+             "wall time between cycles after the first (compile), plant step included. Solve "
+             "time: the controller's step alone (median, 99th percentile over the cycles); "
+             "solves converged: the fraction of nmpc's cycles whose solve converged.", ""]
     for scen, block in results["summary"].items():
         info = results["scenarios"][scen]
         lines += [f"## {scen}", "",
@@ -132,7 +144,7 @@ def table_markdown(results: dict) -> str:
                   f"{info['control_period']} s, {info['duration']} s flown, forecast step "
                   f"≤ {info['forecast_max_dt']} s ({info['forecast_integrator'] or 'mjx'}); "
                   f"compute budget {info['budget']} (rollouts per cycle × horizon steps) for "
-                  "every controller.", ""]
+                  "every sampling controller.", ""]
         qs = quantity_keys(info["multi"])
         lines.append(f"| controller | options | runs ok | held (< {NEAR_M:g} m at end) | budget | "
                      + " | ".join(q[1] for q in qs) + " |")
@@ -204,11 +216,12 @@ def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True
     """Fly the grid and write the outputs; returns (results, folder)."""
     from tqdm import tqdm
 
-    from .controllers import compute_budget
+    from .controllers import build_controller, compute_budget
     from .model import analyse
     from .mj_warnings import captured as mujoco_warnings, keep as keep_warnings
     from .runio import write_config, write_json
     from .simulate import simulate
+    from .solve_stats import Timed
 
     configs = plan(spec)
     vehicles = {}
@@ -239,8 +252,10 @@ def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True
             run_dir = root / "runs" / name
             run_dir.mkdir()
             write_config(run_dir, cfg, vehicle)
+            controller = Timed(build_controller(cfg, vehicle))
             with mujoco_warnings() as warned:   # into the run folder, not MUJOCO_LOG.TXT
-                result = simulate(cfg, on_cycle=on_cycle, vehicle=vehicle)
+                result = simulate(cfg, on_cycle=on_cycle, vehicle=vehicle,
+                                  controller=controller)
             result.trajectory.save(run_dir / "trajectory.npz")
             m = run_quantities(result.trajectory, cfg, vehicle.trim,
                                wall_time_s=result.wall_time_s,
@@ -249,6 +264,7 @@ def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True
             m["compile_time_s"] = getattr(result, "compile_time_s", None)
             m["cycle_time_ms"] = (float(np.median(np.diff(stamps))) * 1e3
                                   if len(stamps) > 2 else None)
+            m.update(controller.stats(len(result.trajectory.t)))
             rollouts, periods = compute_budget(cfg)
             m["rollouts_per_cycle"], m["horizon_steps"] = rollouts, periods
             keep_warnings(warned, run_dir, m)
@@ -295,7 +311,9 @@ def assemble(spec: CompareSpec, configs: list, runs: list) -> dict:
             row = {"runs": len(cell), "ok": sum(r["metrics"]["status"] == "ok" for r in cell),
                    "held": sum(_finite(r["metrics"].get("final_pos_err_m"))
                                and r["metrics"]["final_pos_err_m"] < NEAR_M for r in cell),
-                   "options": cell[0]["options"], "budget": info["budget"]}
+                   "options": cell[0]["options"],
+                   "budget": "{} × {}".format(*compute_budget(
+                       next(c for c in configs if (c.scenario, c.controller) == (scen, ctrl))))}
             for key, *_ in QUANTITIES:
                 row[key] = summarise([r["metrics"].get(key) for r in cell])
             summary[scen][ctrl] = row
@@ -336,7 +354,7 @@ def parse_list(text: str, what: str) -> list[str]:
 
 def parse_option_items(items: list[str], controllers: list[str]) -> dict[str, dict]:
     """``CONTROLLER.KEY=VALUE`` (VALUE in JSON) -> {controller: {key: value}}; ``*.KEY=VALUE``
-    applies to every listed controller except empc."""
+    applies to every listed sampling baseline (not empc, nor nmpc, which samples nothing)."""
     out: dict[str, dict] = {}
     for item in items:
         lhs, sep, value = item.partition("=")
@@ -347,7 +365,8 @@ def parse_option_items(items: list[str], controllers: list[str]) -> dict[str, di
             v = json.loads(value)
         except json.JSONDecodeError:
             v = value
-        targets = [c for c in controllers if c != "empc"] if name == "*" else [name]
+        targets = ([c for c in controllers if c not in ("empc", "nmpc")] if name == "*"
+                   else [name])
         for t in targets:
             out.setdefault(t, {})[key] = v
     return out

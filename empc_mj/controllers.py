@@ -1,11 +1,12 @@
-"""Registry of controllers on the shared forecast engine: name -> controller class.
+"""Registry of controllers: name -> controller class.
 
 Every controller has the interface of ``controller_base.SamplingController``: ``init() ->
-state`` and ``step(state, qpos, qvel, goal, key, index) -> (ctrl, state, CycleInfo)``, one
-jit-compiled cycle over the same MJX forecast, ensemble size and horizon. Its options come from
-``RunConfig.controller_options``, checked by its own params class (``params_type``); EMPC's also
-default to the config's top-level keys of the same names. The registry feeds the CLI and the
-tests.
+state`` and ``step(state, qpos, qvel, goal, key, index) -> (ctrl, state, CycleInfo)``; the
+sampling ones are one jit-compiled cycle over the same MJX forecast, ensemble size and horizon,
+NMPC (``nmpc.py``) a CasADi solve of the same objective over the same horizon. Its options
+come from ``RunConfig.controller_options``, checked by its own params class (``params_type``);
+EMPC's also default to the config's top-level keys of the same names. The registry feeds the
+CLI and the tests.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from .controller import EMPC
 from .cycle_call import MAX_CYCLE_INDEX
 from .errors import UserError
 from .forecast import ForecastSpec
+from .nmpc import NMPC
 from .runtime import DEFAULT_OPTIONS, RuntimeOptions
 
 CONTROLLERS = {
@@ -22,6 +24,7 @@ CONTROLLERS = {
     "mppi": MPPI,                 # baselines/mppi.py: exponentially weighted mean
     "ps": PredictiveSampling,     # baselines/ps.py: predictive sampling, the best member
     "cem": CEM,                   # baselines/cem.py: cross-entropy method, E split over iterations
+    "nmpc": NMPC,                 # nmpc.py: multiple-shooting NMPC with CasADi (the peers extra)
 }
 
 
@@ -51,7 +54,10 @@ def check_options(config) -> None:
 
 def compute_budget(config) -> tuple[int, int]:
     """(forecast rollouts per control cycle, control periods per rollout): the same for every
-    registered controller at the same E and horizon (CEM splits E over its iterations)."""
+    sampling controller at the same E and horizon (CEM splits E over its iterations); NMPC
+    integrates one shooting trajectory (and its derivatives) per solver iteration."""
+    if CONTROLLERS.get(config.controller) is NMPC:
+        return 1, config.horizon_steps
     return config.ensemble, config.horizon_steps
 
 

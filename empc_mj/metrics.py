@@ -96,7 +96,8 @@ def compute_metrics(traj, config, *, wall_time_s: float, waypoints_reached: int,
         "max_abs_roll_rad": float(np.abs(x[:, 3]).max()),
         "max_abs_pitch_rad": float(np.abs(x[:, 4]).max()),
         "min_prior_sigma": float(traj.prior_sigma.min()),
-        "min_weakest_singular": float(traj.weakest_singular.min()),
+        # None for a controller without an ensemble (NMPC: the column is NaN)
+        "min_weakest_singular": _f(float(np.min(traj.weakest_singular))),
     })
     if trim is not None:
         m["control_effort"] = control_effort(traj.ctrl, trim, config.control_period)

@@ -24,6 +24,7 @@ from .model import analyse
 from .rowstream import RowStream, status_note
 from .runio import new_run_dir, write_config, write_json
 from .simulate import RunResult, simulate
+from .solve_stats import Timed
 from .stopping import deferred
 from .world import build_world
 
@@ -45,7 +46,7 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
     check_memory(config)                            # an ensemble that cannot fit, before compiling
     vehicle = analyse(config.model)
     world = build_world(config, vehicle)            # bad world settings fail here, early
-    controller = build_controller(config, vehicle)   # fails on what MJX cannot handle, early
+    controller = Timed(build_controller(config, vehicle))  # fails on what MJX cannot handle
     run_dir = new_run_dir(config, out)
     write_config(run_dir, config, vehicle)
     announce(f"model {vehicle.path}: {vehicle.nu} actuators, mass {vehicle.mass:g} kg, "
@@ -86,6 +87,7 @@ def execute(config: RunConfig, out: str | None = None, progress: bool = True,
     rows.remove()                        # trajectory.npz holds every row the parts held
     metrics = compute_metrics(result.trajectory, config, wall_time_s=result.wall_time_s,
                               waypoints_reached=result.waypoints_reached, trim=vehicle.trim)
+    metrics.update(controller.stats(len(result.trajectory.t)))
     metrics["status"] = result.status
     if result.status != "ok":
         metrics["stopped"] = result.message
@@ -112,7 +114,10 @@ def summary(m: dict) -> str:
              f"settle time {f('settle_time_s', '{:.2f}', ' s')}, final position error "
              f"{f('final_pos_err_m', unit=' m')}, final yaw error {f('final_yaw_err_rad', unit=' rad')}, "
              f"final MAE {f('final_mae')}",
-             f"max overshoot {f('max_overshoot_m', unit=' m')}, max tilt {f('max_tilt_rad', unit=' rad')}"]
+             f"max overshoot {f('max_overshoot_m', unit=' m')}, max tilt {f('max_tilt_rad', unit=' rad')}",
+             f"solve time per cycle {f('solve_time_ms_median', '{:.3g}', ' ms')} median, "
+             f"{f('solve_time_ms_p99', '{:.3g}', ' ms')} p99"
+             + (f", solver failures {m['solver_failures']}" if "solver_failures" in m else "")]
     if "waypoints_reached" in m:
         lines.append(f"waypoints reached {m['waypoints_reached']} (laps {m['laps_completed']}), "
                      f"cross-track RMS {f('cross_track_rms_m', unit=' m')}, "

@@ -3,7 +3,8 @@
 The outputs exist, and every number of the table equals the one recomputed here from the
 per-run trajectory.npz (settle time, overshoot, final error via empc_mj.metrics on the run's
 config.json; control effort sum_k ||u_k - trim||^2 dT with plain NumPy), summarised as mean and
-std (ddof 1) over the seeds. The cycle time is a wall-clock measurement, taken from metrics.json.
+std (ddof 1) over the seeds. The cycle and solve times are wall-clock measurements, taken from
+metrics.json (the solvers' convergence: n/a for these samplers; nmpc's in test_nmpc.py).
 """
 
 from __future__ import annotations
@@ -61,7 +62,10 @@ def _recompute(run_dir):
             "rms_pos_err_m": float(np.sqrt(np.mean(
                 err[tr["t"] >= tr["t"][-1] + cfg.control_period - 20.0 - 1e-9] ** 2))),
             "control_effort": float(np.sum(du * du) * cfg.control_period),
-            "cycle_time_ms": json.loads((run_dir / "metrics.json").read_text())["cycle_time_ms"]}
+            # wall-clock measurements (none of the solver's for these samplers), as recorded
+            **{key: json.loads((run_dir / "metrics.json").read_text()).get(key)
+               for key in ("cycle_time_ms", "solve_time_ms_median", "solve_time_ms_p99",
+                           "solver_success_rate")}}
 
 
 def test_table_matches_trajectories(compare_dir):
