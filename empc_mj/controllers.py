@@ -1,21 +1,24 @@
-"""Registry of controllers on the shared forecast engine: name -> controller class.
+"""Registry of controllers: name -> controller class.
 
 Every controller has the interface of ``controller_base.SamplingController``: ``init() ->
-state`` and ``step(state, qpos, qvel, goal, key, index) -> (ctrl, state, CycleInfo)``, one
-jit-compiled cycle over the same MJX forecast, ensemble size and horizon. Its options come from
-``RunConfig.controller_options``, checked by its own params class (``params_type``); EMPC's also
-default to the config's top-level keys of the same names. The registry feeds the CLI and the
-tests.
+state`` and ``step(state, qpos, qvel, goal, key, index) -> (ctrl, state, CycleInfo)``; the
+sampling ones are one jit-compiled cycle over the same MJX forecast, ensemble size and horizon,
+NMPC (``nmpc.py``) a CasADi solve of the same objective over the same horizon. Its options
+come from ``RunConfig.controller_options``, checked by its own params class (``params_type``);
+EMPC's also default to the config's top-level keys of the same names. The registry feeds the
+CLI and the tests.
 """
 
 from __future__ import annotations
 
 from .baselines import CEM, MPPI, PredictiveSampling
 from .controller import EMPC
+from .controller_base import SamplingController
 from .cycle_call import MAX_CYCLE_INDEX
 from .errors import UserError
 from .estimation_settings import EstimationSettings
 from .forecast import ForecastSpec
+from .nmpc import NMPC
 from .runtime import DEFAULT_OPTIONS, RuntimeOptions
 
 CONTROLLERS = {
@@ -23,6 +26,7 @@ CONTROLLERS = {
     "mppi": MPPI,                 # baselines/mppi.py: exponentially weighted mean
     "ps": PredictiveSampling,     # baselines/ps.py: predictive sampling, the best member
     "cem": CEM,                   # baselines/cem.py: cross-entropy method, E split over iterations
+    "nmpc": NMPC,                 # nmpc.py: multiple-shooting NMPC with CasADi (the peers extra)
 }
 
 
@@ -42,7 +46,17 @@ def controller_params(config):
         raise UserError(f"invalid configuration: duration {config.duration} s is "
                         f"{config.cycles} control cycles; at most {MAX_CYCLE_INDEX} (the cycle "
                         "index travels exactly in float32)")
-    return CONTROLLERS[config.controller].params_type.from_config(config)
+    cls = CONTROLLERS[config.controller]
+    if config.estimator != "none" and not issubclass(cls, SamplingController):
+        raise UserError(f"invalid configuration: controller {config.controller} plans on the "
+                        "host and takes no estimator; use estimator none, or a controller on "
+                        f"the shared forecast ({', '.join(sampling_controllers())})")
+    return cls.params_type.from_config(config)
+
+
+def sampling_controllers() -> list[str]:
+    """The controllers on the shared MJX forecast (the ones an estimator can feed)."""
+    return [n for n, c in CONTROLLERS.items() if issubclass(c, SamplingController)]
 
 
 def check_options(config) -> None:
@@ -52,12 +66,17 @@ def check_options(config) -> None:
 
 def compute_budget(config) -> tuple[int, int]:
     """(forecast rollouts per control cycle, control periods per rollout): the same for every
-    registered controller at the same E and horizon (CEM splits E over its iterations)."""
+    sampling controller at the same E and horizon (CEM splits E over its iterations); NMPC
+    integrates one shooting trajectory (and its derivatives) per solver iteration."""
+    if CONTROLLERS.get(config.controller) is NMPC:
+        return 1, config.horizon_steps
     return config.ensemble, config.horizon_steps
 
 
 def build_controller(config, vehicle, options: RuntimeOptions = DEFAULT_OPTIONS):
     """``config``'s controller, with its estimator (``estimator="enkf"``) in the same cycle."""
-    params = controller_params(config)
-    return CONTROLLERS[config.controller](vehicle, forecast_spec(config), params, options,
-                                          EstimationSettings.from_config(config))
+    params, cls = controller_params(config), CONTROLLERS[config.controller]
+    if not issubclass(cls, SamplingController):        # NMPC: no estimator (controller_params)
+        return cls(vehicle, forecast_spec(config), params, options)
+    return cls(vehicle, forecast_spec(config), params, options,
+               EstimationSettings.from_config(config))

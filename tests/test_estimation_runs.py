@@ -66,9 +66,13 @@ def test_settings_take_r_from_the_sensor_and_obs_noise_where_it_is_exact():
     ('estimator_options={"force_sd": 1}', "unknown estimator_options: force_sd"),
     ('estimator_options={"force_std": 0}', "force_std must be finite and > 0"),
     ('estimator_options={"plan_with": "best"}', "plan_with must be one of mean, members"),
+    (('controller="nmpc"', 'estimator="enkf"', "obs_noise=0.001"),
+     "controller nmpc plans on the host and takes no estimator"),
 ])
 def test_bad_estimator_input_is_one_line_exit_2(setting, words, tmp_path, capsys):
-    assert main(["run", "climb", "--out", str(tmp_path / "r"), "-q", "--set", setting]) == 2
+    sets = [a for item in ((setting,) if isinstance(setting, str) else setting)
+            for a in ("--set", item)]
+    assert main(["run", "climb", "--out", str(tmp_path / "r"), "-q", *sets]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and words in err, err
     assert not (tmp_path / "r").exists()          # refused before a run folder is made
