@@ -98,8 +98,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a controller's controller_options entry, VALUE in JSON "
                         "(e.g. --option ps.noise_scale=30; '*.KEY=VALUE' for every sampling "
                         "baseline)")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a configuration key for every run, VALUE in JSON (e.g. "
+                        "--set estimator='\"enkf\"' --set obs_noise=0.001)")
     c.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     return p
+
+
+def _settings(items) -> dict:
+    """``--set KEY=VALUE`` items as {key: the JSON value}."""
+    settings = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise UserError(f"--set expects KEY=VALUE, got {item!r}")
+        settings[key] = _json_value(value)
+    return settings
 
 
 def _resolve_config(args):
@@ -125,11 +139,7 @@ def _resolve_config(args):
         changes["model"] = str(Path(changes["model"]).resolve())
     merged = cfg.to_dict()
     merged.update(changes)
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise UserError(f"--set expects KEY=VALUE, got {item!r}")
-        merged[key] = _json_value(value)
+    merged.update(_settings(args.set))
     if isinstance(merged.get("plant_model"), str) and merged["plant_model"] != cfg.plant_model:
         merged["plant_model"] = str(Path(merged["plant_model"]).resolve())
     return RunConfig.from_dict(merged)
@@ -204,7 +214,8 @@ def cmd_compare(args) -> int:
     spec = CompareSpec(scenarios=parse_list(args.scenarios, "scenarios"),
                        controllers=controllers, seeds=args.seeds, model=args.model,
                        duration=args.duration, ensemble=args.ensemble,
-                       options=parse_option_items(args.option, controllers))
+                       options=parse_option_items(args.option, controllers),
+                       settings=_settings(args.set))
     _, out = run_compare(spec, out=args.out, progress=not args.quiet)
     print((out / "table.md").read_text())
     print(f"compare folder: {out}")

@@ -66,11 +66,13 @@ class CompareSpec:
     duration: float | None = None
     ensemble: int | None = None
     options: dict[str, dict] = field(default_factory=dict)   # controller -> controller_options
+    settings: dict = field(default_factory=dict)   # config keys for every run (--set KEY=VALUE)
 
     def to_dict(self) -> dict:
         return {"scenarios": self.scenarios, "controllers": self.controllers,
                 "seeds": self.seeds, "model": self.model, "duration": self.duration,
-                "ensemble": self.ensemble, "options": self.options}
+                "ensemble": self.ensemble, "options": self.options,
+                "settings": self.settings}
 
 
 # --- the numbers ---------------------------------------------------------------------------
@@ -192,6 +194,7 @@ def plan(spec: CompareSpec) -> list:
         for key in ("duration", "ensemble"):
             if getattr(spec, key) is not None:
                 base[key] = getattr(spec, key)
+        base.update(spec.settings)
         base.update(record=False, figures=False)
         for ctrl in spec.controllers:
             for seed in range(spec.seeds):
@@ -220,12 +223,16 @@ def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True
     from .model import analyse
     from .mj_warnings import captured as mujoco_warnings, keep as keep_warnings
     from .runio import write_config, write_json
+    from .memory import check_memory, out_of_memory_as_user_error
+    from .rowstream import RowStream
     from .simulate import simulate
     from .solve_stats import Timed
+    from .stopping import deferred
 
     configs = plan(spec)
     vehicles = {}
     for cfg in configs:                 # load every model before the first run: errors early
+        check_memory(cfg)               # ... and refuse an ensemble that cannot fit
         if cfg.model not in vehicles:
             vehicles[cfg.model] = analyse(cfg.model)
     root = new_compare_dir(out)
@@ -241,22 +248,31 @@ def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True
             bar.set_description(name)
             stamps = []
 
-            def on_cycle(k, t, state, ctrl, goal, info, schedule, sensed, stamps=stamps):
+            run_dir = root / "runs" / name
+            run_dir.mkdir()
+            rows = RowStream(run_dir, vehicle)      # a killed compare keeps the run's rows
+
+            def on_cycle(k, t, state, ctrl, goal, info, schedule, sensed, stamps=stamps,
+                         rows=rows):
                 stamps.append(time.perf_counter())
+                with deferred():
+                    rows.add(k, t, state, ctrl, goal, info, schedule, sensed)
                 if k % 16 == 0:
                     bar.set_postfix(t=f"{t:.1f}s",
                                     err=f"{np.linalg.norm(state[:3] - goal[:3]):.3g}m",
                                     refresh=False)
                     bar.update(0)                  # redraws at most every mininterval
 
-            run_dir = root / "runs" / name
-            run_dir.mkdir()
             write_config(run_dir, cfg, vehicle)
             controller = Timed(build_controller(cfg, vehicle))
-            with mujoco_warnings() as warned:   # into the run folder, not MUJOCO_LOG.TXT
-                result = simulate(cfg, on_cycle=on_cycle, vehicle=vehicle,
-                                  controller=controller)
+            try:                                # warnings into the run folder; OOM as one line
+                with mujoco_warnings() as warned, out_of_memory_as_user_error(cfg):
+                    result = simulate(cfg, on_cycle=on_cycle, vehicle=vehicle,
+                                      controller=controller)
+            finally:
+                rows.close()
             result.trajectory.save(run_dir / "trajectory.npz")
+            rows.remove()
             m = run_quantities(result.trajectory, cfg, vehicle.trim,
                                wall_time_s=result.wall_time_s,
                                waypoints_reached=result.waypoints_reached)

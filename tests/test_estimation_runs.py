@@ -133,3 +133,17 @@ def test_cli_run_writes_the_estimate_its_figure_and_recording(tmp_path):
     for path in ("/world/estimate", "/plots/params/force_z/mean",
                  "/plots/params/force_z/plus_2sd", "/plots/nis", "/plots/state/z/estimate"):
         assert path in entities, path
+
+
+def test_compare_sets_the_estimator_on_every_run(tmp_path, capsys):
+    """``compare --set`` reaches every run of the grid; a bad key is refused before any run."""
+    from empc_mj.compare import CompareSpec, plan
+    spec = CompareSpec(scenarios=["climb", "climb-payload"], controllers=["empc", "mppi"],
+                       seeds=2, settings={"estimator": "enkf", "obs_noise": 1e-3})
+    configs = plan(spec)
+    assert len(configs) == 8 and all(c.estimator == "enkf" for c in configs)
+    assert spec.to_dict()["settings"] == {"estimator": "enkf", "obs_noise": 1e-3}
+    assert main(["compare", "--scenarios", "climb", "--controllers", "empc", "--seeds", "1",
+                 "--out", str(tmp_path / "c"), "--set", "estimater=1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "unknown keys ['estimater']" in err, err
