@@ -7,6 +7,7 @@ period of the forecast, the command u held, is
     x_e+     = F(x_e, u; kappa(theta_e)) + q_x sqrt(T) eps_x,      eps_x ~ N(0, I)
     theta_e+ = theta_e + q_theta sqrt(T) eps_theta,                eps_theta ~ N(0, I)
 
+(the draws centred over the members, ``random_walk``)
 with F the forecast's engine (``integrate.rk_step`` over MJX's lean dynamics,
 ``dynamics.smooth_qacc``) on a model whose fields kappa(theta_e) are the member's own: the
 parameters ride in as batched ``mjx.Model`` fields under ``vmap`` (``tree_replace`` inside the
@@ -26,7 +27,6 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 
 with contextlib.redirect_stdout(io.StringIO()):   # MJX prints a notice when warp is absent
     from mujoco import mjx
@@ -35,9 +35,8 @@ from .dynamics import has_constraints, smooth_qacc
 from .errors import UserError
 from .integrate import TABLEAUS, JointLayout, rk_step
 from .model import Vehicle
+from .estimation_settings import NOMINAL, PHYSICAL, EstimatorParams, groups  # noqa: F401
 from .plant import steps_per_period
-from .estimation_settings import (NOMINAL, PARAMETERS, PHYSICAL, Block,  # noqa: F401
-                                  EstimatorParams, groups)
 from .state import free_joint_to_state, state_to_free_joint, wrap_angle, ANGLE_MASK
 
 class EnsembleState(NamedTuple):

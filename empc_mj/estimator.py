@@ -14,11 +14,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .ensemble_model import (NOMINAL, PARAMETERS, PHYSICAL, EnsembleState,  # noqa: F401
-                             EstimatorParams, forecast, init, make_member_step, physical,
-                             random_walk)
+from .ensemble_model import (EnsembleState, forecast, init, make_member_step,  # noqa: F401
+                             physical, random_walk)
+from .estimation_settings import (NOMINAL, OBSERVE, PARAMETERS, PHYSICAL,  # noqa: F401
+                                  EstimatorParams)
 from .errors import UserError
-from .estimation_settings import OBSERVE
 from .state import ANGLE_MASK, wrap_angle
 
 
