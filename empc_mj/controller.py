@@ -18,9 +18,9 @@ import jax.numpy as jnp
 from .controller_base import (ControllerParams, ControllerState, SamplingController, boolean,
                               cycle_info, next_state, one_of, option)
 from .cycle_call import MAX_CYCLE_INDEX, CycleInfo
-from .sampling import SELECTIONS, sample_prior, select
+from .sampling import SELECTIONS, kept_std, sample_prior, select
 from .state import ANGLE_MASK
-from .update import empc_update
+from .update import empc_update, finite_members
 
 __all__ = ["EMPC", "EMPCParams", "CycleInfo", "MAX_CYCLE_INDEX"]
 
@@ -72,14 +72,19 @@ class EMPC(SamplingController):
             # forecast: every member's command held over the horizon
             Z_hat = sh.forecast(qpos, qvel, U, phys)[:, -1, :]                # (E, 12)
             goal = jnp.asarray(goal, U.dtype)
+            # the program for a cycle whose forecast was not finite (``step``) leaves out the
+            # members that blew up; the everyday program does not look
+            U_used, Z_used, keep = (finite_members(U, Z_hat) if p.drop_non_finite
+                                    else (U, Z_hat, None))
             # update: the ensemble Kalman analysis toward the goal
-            U_post = empc_update(U, Z_hat, goal, sh.rho, angle_mask=mask, key=k_goal,
+            U_post = empc_update(U_used, Z_used, goal, sh.rho, angle_mask=mask, key=k_goal,
                                  perturb_goals=p.perturb_goals, svd_rtol=p.svd_rtol,
                                  ctrl_lo=sh.lo, ctrl_hi=sh.hi, method=p.update_method)
             # select: the plant's command from the posterior ensemble
-            ctrl = select(U_post, p.selection)                                # (nu,)
-            post_std = jnp.std(U_post, axis=0, ddof=1)                        # (nu,)
-            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho)
+            ctrl = select(U_post, p.selection, keep)                          # (nu,)
+            post_std = kept_std(U_post, keep)                                 # (nu,)
+            info = cycle_info(post_std, state.sigma, Z_hat, Z_used, sh.rho,
+                              count_dropped=p.drop_non_finite)
             return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
 
         return cycle

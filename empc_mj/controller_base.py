@@ -15,6 +15,7 @@ cache of compiled cycles.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -33,7 +34,7 @@ from .model import Vehicle
 from .runtime import DEFAULT_OPTIONS, RuntimeOptions
 from .sampling import SpreadRule
 from .state import ANGLE_MASK, POS
-from .update import whitened_gram
+from .update import kept_mean_filled, whitened_gram
 
 
 class ControllerState(NamedTuple):
@@ -88,6 +89,8 @@ class ControllerParams:
     ensemble: int = 100                      # E, rollouts per cycle
     rho: tuple[float, ...] = (1e-3,) * 12    # per-variable tolerance, C_zz = diag(rho^2)
     spread: SpreadRule = SpreadRule()        # the prior's spread rule
+    # the second program's: leave out and count members whose forecast is not finite (``step``)
+    drop_non_finite: bool = False
 
     @classmethod
     def options(cls) -> dict[str, dataclasses.Field]:
@@ -159,15 +162,21 @@ class SamplingController:
                  estimation: EstimationSettings | None = None):
         self.vehicle, self.spec, self.params, self.options = vehicle, spec, params, options
         self.estimation = estimation if estimation is not None and estimation.on else None
-        key = (type(self), vehicle.path, vehicle.sha256, spec, params, options.cache_key(),
-               self.estimation)
+        self._cycle = self._compiled()
+        self._robust = None     # compiled on the first cycle whose forecast is not finite
+
+    def _compiled(self):
+        """The compiled call of this controller, shared per configuration."""
+        key = (type(self), self.vehicle.path, self.vehicle.sha256, self.spec, self.params,
+               self.options.cache_key(), self.estimation)
         if key not in _CACHE:
             cycle = self.build_cycle(self._shared())
             if self.estimation is not None:     # the filter's analysis, then this cycle
-                cycle = estimating_cycle(cycle, vehicle, self.estimation, spec.control_period,
-                                         spec.max_dt, spec.integrator, self.filter_members)
-            _CACHE[key] = jit_cycle(cycle, vehicle, options)
-        self._cycle = _CACHE[key]
+                cycle = estimating_cycle(cycle, self.vehicle, self.estimation,
+                                         self.spec.control_period, self.spec.max_dt,
+                                         self.spec.integrator, self.filter_members)
+            _CACHE[key] = jit_cycle(cycle, self.vehicle, self.options)
+        return _CACHE[key]
 
     @property
     def filter_members(self) -> int:
@@ -204,8 +213,21 @@ class SamplingController:
 
     def step(self, state: ControllerState, qpos, qvel, goal, key, index: int = 0):
         """One control cycle from the plant's qpos/qvel with ``fold_in(key, index)``; returns
-        (ctrl (nu,) NumPy, state, info) (``cycle_call.jit_cycle``)."""
-        return self._cycle(state, qpos, qvel, goal, key, index)
+        (ctrl (nu,) NumPy, state, info) (``cycle_call.jit_cycle``).
+
+        A cycle whose command or forecast mean is not finite (some member's forecast blew up)
+        runs again, same inputs and key, in a second program that leaves such members out of
+        the update and counts them (``info.dropped_members``). The everyday program never
+        looks, so it stays the one compiled before, bit for bit.
+        """
+        ctrl, new_state, info = self._cycle(state, qpos, qvel, goal, key, index)
+        if np.isfinite(ctrl).all() and np.isfinite(info.forecast_mean).all():
+            return ctrl, new_state, info
+        if self._robust is None:
+            twin = copy.copy(self)
+            twin.params = dataclasses.replace(self.params, drop_non_finite=True)
+            self._robust = twin._compiled()
+        return self._robust(state, qpos, qvel, goal, key, index)
 
     def compiled(self) -> list:
         """The jitted programs behind ``step``, one per input layout used so far (tests read
@@ -218,10 +240,21 @@ def next_state(spread: SpreadRule, state: ControllerState, ctrl, post_std, P) ->
     return ControllerState(center=ctrl, sigma=spread.next_sigma(state.sigma, post_std, P))
 
 
-def cycle_info(post_std, sigma, Z_hat, Z_prior, rho) -> CycleInfo:
+def cycle_info(post_std, sigma, Z_hat, Z_prior, rho, count_dropped: bool = False) -> CycleInfo:
     """``CycleInfo`` of a cycle: forecast positions/mean over the rollouts ``Z_hat`` (E, 12),
     the gain-health Gram matrix from the prior-drawn ensemble ``Z_prior`` (``weakest_singular``
-    solves it on the host when read)."""
+    solves it on the host when read). With ``count_dropped`` (the program for a cycle whose
+    forecast was not finite, ``SamplingController.step``), also the count of rollouts that are
+    not finite, and the mean and Gram matrix over the others."""
+    dropped = 0
+    if count_dropped:
+        finite = jnp.all(jnp.isfinite(Z_hat), axis=1)                         # (E,)
+        dropped = jnp.sum(~finite)
+        Z_prior = kept_mean_filled(Z_prior, jnp.all(jnp.isfinite(Z_prior), axis=1))
+        Z_mean_over = kept_mean_filled(Z_hat, finite)
+    else:
+        Z_mean_over = Z_hat
     return CycleInfo(posterior_std=post_std, prior_sigma=sigma, forecast_pos=Z_hat[:, POS],
-                     forecast_mean=Z_hat.mean(axis=0),
-                     spread_gram=whitened_gram(Z_prior, rho, jnp.asarray(ANGLE_MASK)))
+                     forecast_mean=Z_mean_over.mean(axis=0),
+                     spread_gram=whitened_gram(Z_prior, rho, jnp.asarray(ANGLE_MASK)),
+                     dropped_members=dropped)

@@ -40,6 +40,7 @@ class CycleInfo(NamedTuple):
     spread_gram: object = None   # (12, 12) S^T S of the whitened forecast spread (NumPy)
     directions: int | None = None  # k, the perturbed directions (jit_cycle sets it)
     estimate: object = None      # an estimating controller's ``estimating.Estimate`` (NumPy)
+    dropped_members: int = 0     # forecasts not finite, left out of the update (``step``)
 
     @property
     def weakest_singular(self) -> float | None:
@@ -230,22 +231,27 @@ class _Packing:
                                                          info.prior_sigma, info.forecast_mean,
                                                          info.spread_gram, *new_leaves,
                                                          *extra)]
-            return back, info.forecast_pos, info.estimate
+            # the count of left-out members, from a cycle that counts them (None otherwise)
+            dropped = (None if isinstance(info.dropped_members, int)
+                       else jnp.ravel(info.dropped_members).astype(dtype))
+            return back, info.forecast_pos, info.estimate, dropped
 
         # The result's layout from the cycle's shapes alone: traced abstractly, not compiled.
         # ``parts`` is jitted so that the compiled program below reuses this one trace (tracing
         # the forecast takes seconds; its jaxpr is cached per argument shape).
         parts = jax.jit(parts)
-        back, _, estimate = jax.eval_shape(parts, jax.ShapeDtypeStruct(self.u.shape, np.uint32))
+        back, _, estimate, dropped = jax.eval_shape(parts, jax.ShapeDtypeStruct(self.u.shape,
+                                                                                np.uint32))
         extra, extra_def = jax.tree_util.tree_flatten(estimate)
         self.estimate_layout = extra_def, [part.shape for part in extra]
         ends = list(itertools.accumulate(part.size for part in back))   # Python ints: fast
         self.slices = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends)]
         self.gram_shape = (math.isqrt(back[4].size),) * 2
+        self.dropped_at = None if dropped is None else ends[-1]    # after the rest, if counted
 
         def packed(u):
-            back, forecast_pos, _ = parts(u)          # the estimate's leaves are in back
-            return jnp.concatenate(back), forecast_pos
+            back, forecast_pos, _, dropped = parts(u)   # the estimate's leaves are in back
+            return jnp.concatenate(back if dropped is None else [*back, dropped]), forecast_pos
 
         if pinned is None:
             self.program = self.fn = jit(packed, options)
@@ -279,7 +285,9 @@ class _Packing:
         info = CycleInfo(posterior_std=floats[post_std], prior_sigma=float(floats[prior.start]),
                          forecast_pos=forecast_pos, forecast_mean=floats[mean],
                          spread_gram=floats[gram].reshape(self.gram_shape), directions=self.k,
-                         estimate=estimate)
+                         estimate=estimate,
+                         dropped_members=(0 if self.dropped_at is None
+                                          else int(to_host[self.dropped_at])))
         return floats[ctrl], new_state, info
 
 

@@ -98,6 +98,8 @@ def compute_metrics(traj, config, *, wall_time_s: float, waypoints_reached: int,
         "min_prior_sigma": float(traj.prior_sigma.min()),
         # None for a controller without an ensemble (NMPC: the column is NaN)
         "min_weakest_singular": _f(float(np.min(traj.weakest_singular))),
+        # forecasts left out of the update for not being finite, over the run
+        "dropped_members": int(np.sum(getattr(traj, "dropped_members", 0))),
     })
     if trim is not None:
         m["control_effort"] = control_effort(traj.ctrl, trim, config.control_period)

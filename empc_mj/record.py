@@ -14,6 +14,7 @@ All temporal data sits on the single timeline ``sim_time`` (a duration, s). Enti
     /plots/ctrl_spread/<actuator>    posterior ensemble spread of that actuator
     /plots/ctrl_spread/prior_sigma   the spread the prior ensemble was drawn with
     /plots/gain_health/weakest_singular   weakest whitened forecast singular value
+    /plots/gain_health/dropped_members    forecasts not finite, left out of the update
     /plots/state/<variable>/value    plant state, one per name in ``state.STATE_NAMES``
     /plots/state/<variable>/goal     that variable's goal
     /plots/error                     position error norm ||p - p_goal||, m
@@ -209,6 +210,8 @@ class Recorder:
             self._log(["plots", "ctrl_spread", name], rr.SeriesLines(names=name), static=True)
         self._log("/plots/ctrl_spread/prior_sigma",
                   rr.SeriesLines(names="prior sigma", colors=_GREY), static=True)
+        self._log("/plots/gain_health/dropped_members",
+                  rr.SeriesLines(names="dropped members", colors=_RED), static=True)
         self._log("/plots/gain_health/weakest_singular",
                   rr.SeriesLines(names="weakest singular value"), static=True)
         for name in STATE_NAMES:
@@ -296,6 +299,8 @@ class Recorder:
             self._scalar(trim, t, self.vehicle.trim[i])
             self._scalar(spread, t, post_std[i])
         self._scalar("/plots/ctrl_spread/prior_sigma", t, np.asarray(info.prior_sigma))
+        self._scalar("/plots/gain_health/dropped_members", t,
+                     float(getattr(info, "dropped_members", 0)))
         if info.spread_gram is not None and info.directions is not None:
             self._grams.append((t, info.spread_gram, info.directions))
         for i, name in enumerate(STATE_NAMES):

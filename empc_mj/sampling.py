@@ -57,13 +57,23 @@ def sample_prior(key, center, sigma, P, E, ctrl_lo, ctrl_hi):
     return jnp.clip(center + sigma * eps @ P.T, ctrl_lo, ctrl_hi)
 
 
-def select(U_post, how: str):
-    """The command the plant gets from the posterior ensemble (E, nu) -> (nu,)."""
-    if how == "median":
-        return jnp.median(U_post, axis=0)
-    if how == "mean":
-        return jnp.mean(U_post, axis=0)
-    raise ValueError(f"unknown selection {how!r}")
+def select(U_post, how: str, keep=None):
+    """The command the plant gets from the posterior ensemble (E, nu) -> (nu,); with ``keep``
+    (E,) bool, from the kept members only (``update.finite_members``)."""
+    if how not in SELECTIONS:
+        raise ValueError(f"unknown selection {how!r}")
+    if keep is None:
+        return jnp.median(U_post, axis=0) if how == "median" else jnp.mean(U_post, axis=0)
+    kept = jnp.where(keep[:, None], U_post, jnp.nan)
+    return jnp.nanmedian(kept, axis=0) if how == "median" else jnp.nanmean(kept, axis=0)
+
+
+def kept_std(U_post, keep=None):
+    """The posterior spread per actuator (nu,) over the kept members (all when ``keep`` is
+    None)."""
+    if keep is None:
+        return jnp.std(U_post, axis=0, ddof=1)
+    return jnp.nanstd(jnp.where(keep[:, None], U_post, jnp.nan), axis=0, ddof=1)
 
 
 SELECTIONS = ("median", "mean")

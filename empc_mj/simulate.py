@@ -41,6 +41,7 @@ class Trajectory:
     waypoint_index: np.ndarray     # (K,) index of the goal in force
     measured: np.ndarray   # (K, 12) the state the controller received at t
     wind: np.ndarray       # (K, 3) m/s, the air velocity at the vehicle at t (world frame)
+    dropped_members: np.ndarray   # (K,) forecasts not finite at t, left out of the update
     # With an estimator (``estimator="enkf"``), else None and not saved:
     estimate: np.ndarray | None = None     # (K, 12) the posterior mean state at t
     params: np.ndarray | None = None       # (K, P) the parameters' posterior mean
@@ -58,8 +59,9 @@ class Trajectory:
 
 # A cycle's row as ``simulate`` keeps it (``cycle_row``): these columns, then the spread_gram.
 ROW_NAMES = ("t", "state", "ctrl", "ctrl_std", "goal", "prior_sigma", "waypoint_index",
-             "measured", "wind", "estimate", "params", "params_std", "nis")
+             "measured", "wind", "dropped_members", "estimate", "params", "params_std", "nis")
 ESTIMATE_NAMES = ROW_NAMES[-4:]     # None in every row of a controller with no estimator
+INTEGER_COLUMNS = ("waypoint_index", "dropped_members")
 
 
 def cycle_row(t, state, ctrl, goal, info, schedule, sensed) -> tuple:
@@ -71,7 +73,8 @@ def cycle_row(t, state, ctrl, goal, info, schedule, sensed) -> tuple:
     return (t, np.array(state, float), np.array(ctrl, float),
             np.array(info.posterior_std, float), np.array(goal, float),
             float(info.prior_sigma), schedule.index, np.array(sensed.measured, float),
-            np.array(sensed.air_velocity, float), *estimate, info.spread_gram)
+            np.array(sensed.air_velocity, float), int(getattr(info, "dropped_members", 0)),
+            *estimate, info.spread_gram)
 
 
 @dataclass
@@ -111,8 +114,9 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
     """Fly ``config``; a run is fully determined by the config (seed included).
 
     ``on_cycle(k, t, state, ctrl, goal, info: CycleInfo, schedule, sensed: Sensed)`` is called
-    after each cycle. A non-finite state or command stops the run; the rows so far are returned
-    with status "diverged".
+    after each cycle. A non-finite state or command, or a cycle with more than half its
+    forecasts not finite (``CycleInfo.dropped_members``), stops the run; the rows so far are
+    returned with status "diverged".
     """
     vehicle = vehicle or analyse(config.model)
     world = world or build_world(config, vehicle)
@@ -154,6 +158,12 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
                               else controller_coordinates(vehicle, y))
                 ctrl, cstate, info = controller.step(cstate, qpos, qvel, goal,
                                                      base_key, k)  # fold_in(base_key, k) inside
+                dropped = int(getattr(info, "dropped_members", 0))
+                if dropped and 2 * dropped > controller.rollouts_per_cycle:
+                    status = "diverged"
+                    message = (f"{dropped} of {controller.rollouts_per_cycle} forecasts were not "
+                               f"finite at t = {t:.3f} s (more than half)")
+                    break
                 if not np.all(np.isfinite(ctrl)):
                     status, message = "diverged", f"non-finite command at t = {t:.3f} s"
                     break
@@ -193,7 +203,7 @@ def rows_to_trajectory(cycle_rows, nu: int, vehicle: Vehicle) -> Trajectory:
         if n in ESTIMATE_NAMES and (not columns[n] or columns[n][0] is None):
             values[n] = None       # no estimator (an empty run of one gets no columns either)
         elif columns[n]:
-            values[n] = np.asarray(columns[n], dtype=int if n == "waypoint_index" else float)
+            values[n] = np.asarray(columns[n], dtype=int if n in INTEGER_COLUMNS else float)
         else:
             values[n] = np.zeros(empty.get(n, (0,)))
     return Trajectory(**values)

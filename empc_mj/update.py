@@ -87,6 +87,25 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
     return U_post
 
 
+def finite_members(U, Z_hat):
+    """(U, Z_hat, keep): every member whose command or forecast is not finite replaced by the
+    kept members' mean, and the mask (E,) of the members kept (pure, jit-able).
+
+    A replaced member has zero anomalies, so it adds nothing to the sums in ``empc_update``,
+    which still divide by E - 1: with E_k members kept, C_uz and C_zz are the kept ensemble's
+    times c = (E_k - 1)/(E - 1), and the gain c C_uz (c C_zz + C_vv)^-1 is the kept ensemble's
+    own with the tolerance rho widened by 1/sqrt(c) (at most sqrt(2) while over half remain).
+    The replaced member itself moves as the mean does.
+    """
+    keep = jnp.all(jnp.isfinite(Z_hat), axis=1) & jnp.all(jnp.isfinite(U), axis=1)   # (E,)
+    return kept_mean_filled(U, keep), kept_mean_filled(Z_hat, keep), keep
+
+
+def kept_mean_filled(X, keep):
+    """X (E, n) with the rows where ``keep`` (E,) is False replaced by the kept rows' mean."""
+    mean = jnp.where(keep[:, None], X, 0.0).sum(axis=0) / jnp.maximum(keep.sum(), 1)
+    return jnp.where(keep[:, None], X, mean)
+
 
 def whitened_anomalies(Z_hat, rho, angle_mask=None):
     """S = diag(1/rho) Z~ / sqrt(E-1), (E, O): the forecast spread in units of the tolerance.

@@ -56,6 +56,7 @@ def test_climb_reaches_and_holds_the_goal(climb_run):
     assert m["max_abs_roll_rad"] <= 0.020 and m["max_abs_pitch_rad"] <= 0.025   # 0.019 / 0.024
     assert m["min_weakest_singular"] > 1.3                  # the gain stays healthy (>= 1.42)
     assert m["mujoco_warnings"] == 0
+    assert m["dropped_members"] == 0 and not np.any(traj["dropped_members"])   # all finite
 
 
 def test_climb_control_kicks_then_relaxes_to_hover(climb_run):

@@ -230,3 +230,37 @@ def test_weakest_singular_from_the_gram_matrix_in_float32():
     got = weakest_singular(bad, 4)
     assert got[0] == pytest.approx(ref[3], rel=1e-3) and np.isnan(got[1:]).all()
     assert np.isnan(weakest_singular(bad[1], 4))
+
+
+@pytest.mark.parametrize("method", ["svd", "gram"])
+def test_non_finite_members_take_no_part_in_the_update(method):
+    """Members whose forecast is NaN or inf are left out (``finite_members``): the kept members'
+    posterior is the explicit-covariance update over the kept members alone, with the sums still
+    divided by E - 1 (a gain (E_kept - 1)/(E - 1) weaker), to the same 1e-6 of the correction;
+    the command is the kept members' median; an all-finite ensemble passes through unchanged."""
+    from empc_mj.sampling import select
+    from empc_mj.update import finite_members
+    rng = np.random.default_rng(7)
+    E, O = 40, 12
+    G, c, L, _, rho, u_bar, z = linear_problem(rng, O)
+    U = u_bar + rng.normal(size=(E, NU)) @ L.T
+    Z = U @ G.T + c
+    bad = np.zeros(E, bool)
+    bad[[0, 5, 17]] = True
+    Z_poisoned = Z.copy()
+    Z_poisoned[0, 3], Z_poisoned[5] = np.nan, np.inf
+    Z_poisoned[17, 11] = -np.inf
+    U_kept, Z_kept, keep = (np.asarray(a) for a in finite_members(jnp.asarray(U),
+                                                                  jnp.asarray(Z_poisoned)))
+    assert np.array_equal(keep, ~bad)
+    got = update(U_kept, Z_kept, z, rho, method=method)
+    assert np.all(np.isfinite(got))
+    k = ~bad
+    Ut, Zt = U[k] - U[k].mean(0), Z[k] - Z[k].mean(0)
+    C_uz, C_zz = Ut.T @ Zt / (E - 1), Zt.T @ Zt / (E - 1)
+    ref = U[k] + (z - Z[k]) @ (C_uz @ np.linalg.inv(C_zz + np.diag(rho ** 2))).T
+    assert rel_to_correction(got[k], ref, U[k]) <= 1e-6
+    ctrl = np.asarray(select(jnp.asarray(got), "median", jnp.asarray(keep)))
+    assert np.allclose(ctrl, np.median(got[k], axis=0), rtol=0, atol=1e-12)
+    same = finite_members(jnp.asarray(U), jnp.asarray(Z))
+    assert np.array_equal(np.asarray(same[0]), U) and np.array_equal(np.asarray(same[1]), Z)

@@ -121,7 +121,8 @@ class CEM(SamplingController):
                     Z_all = jnp.concatenate([Z_prior, Zs.reshape(-1, Zs.shape[-1])], axis=0)
             ctrl = to_ctrl(c, s, carry[0])
             post_std = jnp.std(U_elite, axis=0, ddof=1)
-            info = cycle_info(post_std, s, Z_all, Z_prior, sh.rho)
+            info = cycle_info(post_std, s, Z_all, Z_prior, sh.rho,
+                              count_dropped=p.drop_non_finite)
             return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
 
         return cycle

@@ -78,7 +78,8 @@ def single_pass_cycle(params, sh, choose, nominal: bool):
         goal = jnp.asarray(goal, U.dtype)
         J = objective(U, Z_hat, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
         ctrl, post_std = choose(U, J)
-        info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho)
+        info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho,
+                          count_dropped=params.drop_non_finite)
         return ctrl, next_state(params.spread, state, ctrl, post_std, sh.P), info
 
     return cycle
