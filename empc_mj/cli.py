@@ -1,5 +1,5 @@
 """Command line: ``empc-mj run``, ``empc-mj bench``, ``empc-mj figures``, ``empc-mj list``,
-``empc-mj compare``.
+``empc-mj compare``, ``empc-mj sweep``.
 
 Bad input gets one line on stderr and exit status 2, never a traceback.
 """
@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from .errors import RunDiverged, RunInterrupted, UserError
+from .grid import json_value as _json_value
 from .runtime import (TRANSFER_KINDS, enable_compilation_cache, single_threaded_blas,
                       use_cpu_cores)
 
@@ -20,13 +21,6 @@ from .runtime import (TRANSFER_KINDS, enable_compilation_cache, single_threaded_
 class _Parser(argparse.ArgumentParser):
     def error(self, message):   # one line, exit 2 (argparse would print the usage first)
         raise UserError(f"{self.prog}: {message}")
-
-
-def _json_value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -101,7 +95,34 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a configuration key for every run, VALUE in JSON (e.g. "
                         "--set estimator='\"enkf\"' --set obs_noise=0.001)")
+    c.add_argument("--engine", choices=["serial", "ray"], default="serial",
+                   help="one run after another in this process (default), or a Ray task "
+                        "each (the sweep extra)")
+    c.add_argument("--workers", type=int, help="--engine ray: runs at once (default: the cores)")
     c.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+
+    s = sub.add_parser("sweep", help="a campaign on Ray: scenarios x models x controllers x "
+                       "grid x seeds, each run as `run` flies it; writes DIR/ (results.json, "
+                       "table.md, plots)")
+    s.add_argument("--scenarios", required=True, help="comma-separated scenarios")
+    s.add_argument("--controllers", default="empc", help="comma-separated controllers")
+    s.add_argument("--models", help="comma-separated MJCF files (default: each scenario's)")
+    s.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 per grid point")
+    s.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="an axis of the grid, values in JSON; dotted keys reach into objects "
+                        "(e.g. --grid plant_scale.mass=1.0,1.1 --grid wind.mean=[0,0,0],[3,0,0])")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a configuration key for every run, VALUE in JSON (dotted keys too)")
+    s.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    s.add_argument("--ensemble", "-E", type=int, help="ensemble size E (default: the scenario's)")
+    s.add_argument("--workers", type=int, help="runs at once (default: the cores; with "
+                   "--address, the cluster's CPUs)")
+    s.add_argument("--address", help="an existing Ray cluster (e.g. 'auto' after `ray start "
+                   "--head`); default: a local Ray of --workers CPUs")
+    s.add_argument("--out", required=True, help="output folder DIR")
+    s.add_argument("--resume", action="store_true",
+                   help="go on in DIR: skip the runs whose folder holds complete outputs")
+    s.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     return p
 
 
@@ -216,9 +237,36 @@ def cmd_compare(args) -> int:
                        duration=args.duration, ensemble=args.ensemble,
                        options=parse_option_items(args.option, controllers),
                        settings=_settings(args.set))
-    _, out = run_compare(spec, out=args.out, progress=not args.quiet)
+    if args.engine == "ray":
+        from .ray_engine import RayEngine
+        with RayEngine(args.workers) as engine:
+            _, out = run_compare(spec, out=args.out, progress=not args.quiet, engine=engine)
+    else:
+        if args.workers is not None:
+            raise UserError("compare: --workers needs --engine ray")
+        _, out = run_compare(spec, out=args.out, progress=not args.quiet)
     print((out / "table.md").read_text())
     print(f"compare folder: {out}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from .compare import parse_list
+    from .grid import SweepSpec, parse_grid_items
+    from .ray_engine import import_ray
+    from .sweep import run_sweep
+    import_ray()                        # no Ray: how to install it, before anything else
+    models = parse_list(args.models, "models", "sweep") if args.models else [None]
+    spec = SweepSpec(scenarios=parse_list(args.scenarios, "scenarios", "sweep"),
+                     controllers=parse_list(args.controllers, "controllers", "sweep"),
+                     seeds=args.seeds, models=models, grid=parse_grid_items(args.grid),
+                     duration=args.duration, ensemble=args.ensemble,
+                     settings=_settings(args.set))
+    document, out = run_sweep(spec, args.out, workers=args.workers, address=args.address,
+                              resume=args.resume, progress=not args.quiet)
+    print((out / "table.md").read_text())
+    failed = sum(r["status"] == "failed" for r in document["rows"])
+    print(f"sweep folder: {out}" + (f" ({failed} runs failed: see table.md)" if failed else ""))
     return 0
 
 
@@ -229,7 +277,8 @@ def main(argv=None) -> int:
         enable_compilation_cache()
         with single_threaded_blas():
             return {"run": cmd_run, "bench": cmd_bench, "figures": cmd_figures,
-                    "list": cmd_list, "compare": cmd_compare}[args.command](args)
+                    "list": cmd_list, "compare": cmd_compare,
+                    "sweep": cmd_sweep}[args.command](args)
     except UserError as exc:
         print(f"empc-mj: error: {exc}", file=sys.stderr)
         return 2

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
@@ -215,19 +214,15 @@ def run_name(config) -> str:
 
 
 def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True,
-                announce=print) -> tuple[dict, Path]:
-    """Fly the grid and write the outputs; returns (results, folder)."""
+                announce=print, engine=None) -> tuple[dict, Path]:
+    """Fly the grid and write the outputs; returns (results, folder). ``engine``: None flies
+    the runs one after another in this process; a started ``ray_engine.RayEngine``, one task
+    each (``--engine ray``)."""
     from tqdm import tqdm
 
-    from .controllers import build_controller, compute_budget
+    from .compare_run import fly, fly_in_worker
+    from .memory import check_memory
     from .model import analyse
-    from .mj_warnings import captured as mujoco_warnings, keep as keep_warnings
-    from .runio import write_config, write_json
-    from .memory import check_memory, out_of_memory_as_user_error
-    from .rowstream import RowStream
-    from .simulate import simulate
-    from .solve_stats import Timed
-    from .stopping import deferred
 
     configs = plan(spec)
     vehicles = {}
@@ -240,56 +235,34 @@ def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True
     announce(f"compare: {len(configs)} runs ({len(spec.scenarios)} scenarios × "
              f"{len(spec.controllers)} controllers × {spec.seeds} seeds) into {root}")
     runs, interrupted = [], False
+
+    def entry(cfg, metrics):
+        return {"scenario": cfg.scenario, "controller": cfg.controller, "seed": cfg.seed,
+                "options": cfg.controller_options,
+                "dir": str(Path("runs") / run_name(cfg)), "metrics": metrics}
+
+    if engine is not None:
+        done = {}
+        payloads = [(cfg.to_dict(), str(root / "runs" / run_name(cfg))) for cfg in configs]
+        for i, metrics, error in engine.run(fly_in_worker, payloads, progress=progress,
+                                            desc="compare"):
+            if error:                   # the grid's other runs go on; this one is named
+                announce(f"compare: {run_name(configs[i])} failed: {error}")
+            else:
+                done[i] = entry(configs[i], metrics)
+        runs = [done[i] for i in sorted(done)]      # the serial order, whatever ended first
+        results = assemble(spec, configs, runs)
+        write_outputs(root, results, runs, vehicles)
+        return results, root
+
     bar = tqdm(total=len(configs), unit="run", disable=not progress, desc="compare")
     try:
         for cfg in configs:
-            vehicle = vehicles[cfg.model]
-            name = run_name(cfg)
-            bar.set_description(name)
-            stamps = []
-
-            run_dir = root / "runs" / name
-            run_dir.mkdir()
-            rows = RowStream(run_dir, vehicle)      # a killed compare keeps the run's rows
-
-            def on_cycle(k, t, state, ctrl, goal, info, schedule, sensed, stamps=stamps,
-                         rows=rows):
-                stamps.append(time.perf_counter())
-                with deferred():
-                    rows.add(k, t, state, ctrl, goal, info, schedule, sensed)
-                if k % 16 == 0:
-                    bar.set_postfix(t=f"{t:.1f}s",
-                                    err=f"{np.linalg.norm(state[:3] - goal[:3]):.3g}m",
-                                    refresh=False)
-                    bar.update(0)                  # redraws at most every mininterval
-
-            write_config(run_dir, cfg, vehicle)
-            controller = Timed(build_controller(cfg, vehicle))
-            try:                                # warnings into the run folder; OOM as one line
-                with mujoco_warnings() as warned, out_of_memory_as_user_error(cfg):
-                    result = simulate(cfg, on_cycle=on_cycle, vehicle=vehicle,
-                                      controller=controller)
-            finally:
-                rows.close()
-            result.trajectory.save(run_dir / "trajectory.npz")
-            rows.remove()
-            m = run_quantities(result.trajectory, cfg, vehicle.trim,
-                               wall_time_s=result.wall_time_s,
-                               waypoints_reached=result.waypoints_reached)
-            m["status"] = result.status
-            m["compile_time_s"] = getattr(result, "compile_time_s", None)
-            m["cycle_time_ms"] = (float(np.median(np.diff(stamps))) * 1e3
-                                  if len(stamps) > 2 else None)
-            m.update(controller.stats(len(result.trajectory.t)))
-            rollouts, periods = compute_budget(cfg)
-            m["rollouts_per_cycle"], m["horizon_steps"] = rollouts, periods
-            keep_warnings(warned, run_dir, m)
-            write_json(run_dir / "metrics.json", _jsonable(m))
-            runs.append({"scenario": cfg.scenario, "controller": cfg.controller,
-                         "seed": cfg.seed, "options": cfg.controller_options,
-                         "dir": str(Path("runs") / name), "metrics": _jsonable(m)})
+            bar.set_description(run_name(cfg))
+            m = fly(cfg, vehicles[cfg.model], root / "runs" / run_name(cfg), bar)
+            runs.append(entry(cfg, m))
             bar.update(1)
-            if result.status == "interrupted":
+            if m["status"] == "interrupted":
                 interrupted = True
                 break
     except KeyboardInterrupt:
@@ -361,10 +334,10 @@ def _jsonable(obj):
 
 # --- plots -----------------------------------------------------------------------------------
 
-def parse_list(text: str, what: str) -> list[str]:
+def parse_list(text: str, what: str, command: str = "compare") -> list[str]:
     items = [s.strip() for s in (text or "").split(",") if s.strip()]
     if not items:
-        raise UserError(f"compare: --{what} needs a comma-separated list")
+        raise UserError(f"{command}: --{what} needs a comma-separated list")
     return items
 
 
