@@ -113,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(e.g. --grid plant_scale.mass=1.0,1.1 --grid wind.mean=[0,0,0],[3,0,0])")
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a configuration key for every run, VALUE in JSON (dotted keys too)")
+    s.add_argument("--option", action="append", default=[], metavar="CONTROLLER.KEY=VALUE",
+                   help="a controller's controller_options entry, as compare's --option")
     s.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     s.add_argument("--ensemble", "-E", type=int, help="ensemble size E (default: the scenario's)")
     s.add_argument("--workers", type=int, help="runs at once (default: the cores; with "
@@ -251,14 +253,15 @@ def cmd_compare(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .compare import parse_list
+    from .compare import parse_list, parse_option_items
     from .grid import SweepSpec, parse_grid_items
     from .ray_engine import import_ray
     from .sweep import run_sweep
     import_ray()                        # no Ray: how to install it, before anything else
     models = parse_list(args.models, "models", "sweep") if args.models else [None]
+    controllers = parse_list(args.controllers, "controllers", "sweep")
     spec = SweepSpec(scenarios=parse_list(args.scenarios, "scenarios", "sweep"),
-                     controllers=parse_list(args.controllers, "controllers", "sweep"),
+                     controllers=controllers, options=parse_option_items(args.option, controllers),
                      seeds=args.seeds, models=models, grid=parse_grid_items(args.grid),
                      duration=args.duration, ensemble=args.ensemble,
                      settings=_settings(args.set))

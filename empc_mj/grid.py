@@ -106,6 +106,7 @@ class SweepSpec:
     duration: float | None = None
     ensemble: int | None = None
     settings: dict = field(default_factory=dict)       # every row's keys (--set KEY=VALUE)
+    options: dict = field(default_factory=dict)        # controller -> its controller_options
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -144,6 +145,10 @@ def plan_rows(spec: SweepSpec) -> list[Row]:
                             f"{', '.join(known)}")
         if len(set(names)) != len(names):
             raise UserError(f"sweep: --{what} lists a name twice")
+    extra = sorted(set(spec.options) - set(spec.controllers))
+    if extra:
+        raise UserError(f"sweep: options given for {', '.join(extra)}, which is not in "
+                        "--controllers")
     if isinstance(spec.seeds, bool) or not isinstance(spec.seeds, int) or spec.seeds < 1:
         raise UserError(f"sweep: --seeds must be an integer >= 1, got {spec.seeds!r}")
     rows, names = [], set()
@@ -160,6 +165,9 @@ def plan_rows(spec: SweepSpec) -> list[Row]:
         for key, value in spec.settings.items():
             set_dotted(base, key, value)
         base.update(record=False, figures=False, controller=ctrl)
+        if ctrl in spec.options:
+            base["controller_options"] = {**base.get("controller_options", {}),
+                                          **spec.options[ctrl]}
         for point in points:
             grid = dict(zip(spec.grid, point))
             settings = dict(base)
