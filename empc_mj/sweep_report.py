@@ -112,8 +112,8 @@ def plot_axis(root: Path, document: dict, axis: str) -> Path | None:
         for panel, ys in zip(panels, (success, settle, error)):
             panel.plot(xs, ys, **style)
     name = axis if not isinstance(rows[0][axis], list) else f"|{axis}|"
-    for panel, title in zip(panels, ("success rate", "settle time [s] (runs that settle)",
-                                     "final position error [m]")):
+    for panel, title in zip(panels, ("success rate", "settle time [s], mean of runs that settle",
+                                     "final position error [m], mean")):
         panel.set_xlabel(name)
         panel.set_title(title)
         panel.grid(alpha=0.3)

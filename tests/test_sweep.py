@@ -115,6 +115,13 @@ def test_resume_reruns_nothing_complete(sweep_dir, capsys):
     assert len(rows) == 4
 
 
+def test_resume_refuses_runs_of_another_configuration(sweep_dir, capsys):
+    longer = [("2" if a == "1.5" else a) for a in SWEEP]        # --duration 2: same row names
+    assert main([*longer, "--out", str(sweep_dir), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "holds a run of another configuration" in err and err.count("\n") == 1
+
+
 @pytest.mark.parametrize("grid, message", [
     ("nosuchkey=1,2", "unknown configuration key 'nosuchkey'"),
     ("plant_scale.nosuch=1.0", "plant_scale has unknown keys ['nosuch']"),
