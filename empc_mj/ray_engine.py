@@ -19,6 +19,7 @@ from .runtime import usable_cores
 
 INSTALL_HINT = "pip install 'empc-mj[sweep]' (or pip install 'ray>=2.40')"
 RETRIES = 1     # once more after a raise or a dead worker; then the run is reported as failed
+_STARTED_DEVICES: dict = {}    # what the Ray this process started gave each task
 
 
 def import_ray():
@@ -48,14 +49,21 @@ class RayEngine:
     def __init__(self, workers: int | None = None, address: str | None = None):
         self.ray = import_ray()
         self.address = address
-        self.workers = check_workers(workers) or (None if address else usable_cores())
-        self.devices = devices_per_task(self.workers or 1, address)
+        self.workers = check_workers(workers)
+        self.devices = None
+        self.started = False
 
     def __enter__(self) -> "RayEngine":
-        self.started = not self.ray.is_initialized()   # a caller's own Ray is theirs to stop
-        if self.started:
+        if self.ray.is_initialized():     # a caller's own Ray: used as it is, left running
+            self.devices = _STARTED_DEVICES.get("per_task")
+        else:
+            if self.workers is None and not self.address:
+                self.workers = usable_cores()
+            self.devices = devices_per_task(self.workers or 1, self.address)
             self._start()
-        if self.workers is None:      # a cluster: as many runs in flight as it has CPUs
+            self.started = True
+            _STARTED_DEVICES["per_task"] = self.devices
+        if self.workers is None:          # as many runs in flight as the Ray has CPUs
             self.workers = max(1, int(self.ray.cluster_resources().get("CPU", 1)))
         return self
 
@@ -87,6 +95,7 @@ class RayEngine:
     def __exit__(self, *exc) -> None:
         if self.started:
             self.ray.shutdown()
+            _STARTED_DEVICES.clear()
 
     def info(self) -> dict:
         return {"name": "ray", "version": self.ray.__version__,
