@@ -157,3 +157,15 @@ def test_compare_on_ray_equals_compare_serial(engine, tmp_path):
     wall = (*WALL_CLOCK, "cycle_time_ms")
     assert [{k: v for k, v in r["metrics"].items() if k not in wall} for r in serial] == \
         [{k: v for k, v in r["metrics"].items() if k not in wall} for r in on_ray]
+
+
+def test_grid_values_split_outside_json_nesting():
+    from empc_mj.grid import parse_grid_items, set_dotted, split_top_level
+    assert split_top_level('[0,0,0],[3,0,0]') == ["[0,0,0]", "[3,0,0]"]
+    assert split_top_level('"a,b",{"k":[1,2]},3') == ['"a,b"', '{"k":[1,2]}', "3"]
+    assert parse_grid_items(["estimator=none,enkf", "plant_scale.mass=1,1.1"]) == {
+        "estimator": ["none", "enkf"], "plant_scale.mass": [1, 1.1]}
+    base = {"plant_scale": {"thrust": 0.9}}
+    set_dotted(base_copy := dict(base), "plant_scale.mass", 1.2)
+    assert base_copy["plant_scale"] == {"thrust": 0.9, "mass": 1.2}
+    assert base["plant_scale"] == {"thrust": 0.9}               # the shared object untouched
