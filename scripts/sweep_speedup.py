@@ -14,7 +14,9 @@ campaign's first start, compiles included), timed from start to exit:
 
 Prints a row per way (wall time, the runs' own flight and compile times summed, the speed-up
 over serial) and the load average before and after: on a machine busy with other work the
-numbers say nothing.
+numbers say nothing. Beside the wall time, the steady rate: runs ended per second after each
+process's first run (which carries its compile), from the times the runs' metrics.json were
+written: (N - k) / (t_N - t_k) for k processes flying (1 serially, W on Ray).
 """
 
 from __future__ import annotations
@@ -47,7 +49,15 @@ def flown(out: Path) -> tuple[float, float]:
     return flight, compile_
 
 
-def time_way(args: list[str], scratch: Path) -> dict:
+def steady_rate(out: Path, processes: int) -> float | None:
+    """Runs per second after the first ``processes`` runs ended (their compiles)."""
+    ends = sorted(p.stat().st_mtime for p in (out / "runs").glob("*/metrics.json"))
+    if len(ends) <= processes or ends[-1] <= ends[processes - 1]:
+        return None
+    return (len(ends) - processes) / (ends[-1] - ends[processes - 1])
+
+
+def time_way(args: list[str], scratch: Path, processes: int) -> dict:
     out = scratch / "out"
     env = {**os.environ, "EMPC_MJ_CACHE_DIR": str(scratch / "cache")}
     start = time.perf_counter()
@@ -58,7 +68,8 @@ def time_way(args: list[str], scratch: Path) -> dict:
         raise SystemExit(f"{' '.join(args)} failed ({done.returncode}): "
                          f"{done.stderr.strip().splitlines()[-1:]}")
     flight, compile_ = flown(out)
-    return {"wall_s": wall, "flight_s_sum": flight, "compile_s_sum": compile_}
+    return {"wall_s": wall, "flight_s_sum": flight, "compile_s_sum": compile_,
+            "steady_runs_per_s": steady_rate(out, processes)}
 
 
 def main() -> int:
@@ -75,20 +86,27 @@ def main() -> int:
     rows = []
     for name in chosen:
         with tempfile.TemporaryDirectory(prefix="sweep-speedup-") as scratch:
+            processes = 1 if name == "serial" else args.workers
             row = {"way": name, **time_way(ways(args.runs, args.duration, args.workers)[name],
-                                           Path(scratch))}
+                                           Path(scratch), processes)}
         rows.append(row)
         print(f"{name:15s} {row['wall_s']:7.1f} s wall  (flight {row['flight_s_sum']:.1f} s, "
               f"compile {row['compile_s_sum']:.1f} s, summed over the runs)", flush=True)
     load_after = os.getloadavg()
-    serial = next((r["wall_s"] for r in rows if r["way"] == "serial"), None)
+    serial = next((r for r in rows if r["way"] == "serial"), None)
     for row in rows:
-        row["speedup"] = serial / row["wall_s"] if serial else None
+        row["speedup"] = serial["wall_s"] / row["wall_s"] if serial else None
+        row["steady_speedup"] = (row["steady_runs_per_s"] / serial["steady_runs_per_s"]
+                                 if serial and serial["steady_runs_per_s"]
+                                 and row["steady_runs_per_s"] else None)
     print(f"\n{args.runs} runs of climb ({args.duration:g} s), {os.cpu_count()} cores, "
           f"{args.workers} workers")
     for row in rows:
         if row["speedup"]:
-            print(f"  {row['way']:15s} {row['wall_s']:7.1f} s  speed-up {row['speedup']:.2f}x")
+            steady = (f"; steady {row['steady_runs_per_s']:.3f} runs/s, "
+                      f"{row['steady_speedup']:.2f}x" if row["steady_speedup"] else "")
+            print(f"  {row['way']:15s} {row['wall_s']:7.1f} s  speed-up {row['speedup']:.2f}x"
+                  + steady)
     print("load average (1, 5, 15 min): before " + ", ".join(f"{x:.2f}" for x in load_before)
           + "; after " + ", ".join(f"{x:.2f}" for x in load_after))
     if args.out:
