@@ -240,7 +240,9 @@ def cmd_compare(args) -> int:
                        options=parse_option_items(args.option, controllers),
                        settings=_settings(args.set))
     if args.engine == "ray":
+        from .compare import plan
         from .ray_engine import RayEngine
+        plan(spec)                      # bad input: one line before Ray starts
         with RayEngine(args.workers) as engine:
             _, out = run_compare(spec, out=args.out, progress=not args.quiet, engine=engine)
     else:
