@@ -51,6 +51,13 @@ CPU_BATCH = 2048   # members per vmapped batch on the CPU backend (see ``forecas
 # (E = 4096), where a run of many cycles outweighs a few seconds of compile. A GPU keeps the
 # unrolled stages (fewer loop iterations, each a round of launches; not measured there).
 STAGE_LOOP_MIN_E, STAGE_LOOP_MAX_E = 100, CPU_BATCH
+
+
+def loops_stages(members: int) -> bool:
+    """Whether a forecast of ``members`` rollouts loops over the RK stages (a compile-time
+    choice on the CPU backend, above)."""
+    return jax.default_backend() == "cpu" and STAGE_LOOP_MIN_E <= members <= STAGE_LOOP_MAX_E
+
 IMPLS = ("jax", "warp")   # MJX implementations the forecast runs on (ForecastSpec.impl)
 INTEGRATORS = (*TABLEAUS, "mjx")   # ForecastSpec.integrator
 
@@ -250,7 +257,7 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec, parametric: bool = False
             phys = phys[jnp.arange(E) % phys.shape[0]]                    # (E, 11)
         elif phys is not None:
             raise ValueError("this forecast was made without parameters (parametric=False)")
-        loop = jax.default_backend() == "cpu" and STAGE_LOOP_MIN_E <= E <= STAGE_LOOP_MAX_E
+        loop = loops_stages(E)
         mesh = member_mesh(E) if spec.impl == "jax" else None
         batch = (U, phys) if parametric else U
         if mesh is None:

@@ -2,8 +2,11 @@
 
 Before anything imports JAX: the CPU device count is fixed at two, so that every machine runs
 the same code path (the members-split forecast, ``runtime.member_mesh``); and the persistent
-compilation cache the command line enables goes to a temporary folder of this session (shared
-with the subprocesses the tests start), never to the user's home.
+compilation cache goes to one temporary folder of this session, never to the user's home. The
+folder is made by the first process that loads this file (pytest-xdist's controller, or the
+only one) and inherited by its workers and by the subprocesses the tests start, and the cache
+is on from the first compile, so that a program one of them compiled is loaded, not compiled
+again, by the others (the same executable: results are unchanged).
 """
 
 from __future__ import annotations
@@ -15,14 +18,18 @@ import tempfile
 
 CPU_DEVICES = 2
 os.environ["EMPC_MJ_CPU_DEVICES"] = str(CPU_DEVICES)        # inherited by subprocesses too
-_CACHE_DIR = tempfile.mkdtemp(prefix="empc-mj-test-jax-cache-")
-os.environ["EMPC_MJ_CACHE_DIR"] = _CACHE_DIR
-atexit.register(shutil.rmtree, _CACHE_DIR, ignore_errors=True)
+_SESSION_CACHE = "EMPC_MJ_TEST_SESSION_CACHE"               # the session's folder, inherited
+if not os.environ.get(_SESSION_CACHE):
+    os.environ[_SESSION_CACHE] = tempfile.mkdtemp(prefix="empc-mj-test-jax-cache-")
+    atexit.register(shutil.rmtree, os.environ[_SESSION_CACHE], ignore_errors=True)
+os.environ["EMPC_MJ_CACHE_DIR"] = os.environ[_SESSION_CACHE]
 
 from empc_mj import runtime  # noqa: E402
 
-# As the command line does, before JAX's first computation: the cores as CPU devices.
+# As the command line does, before JAX's first computation: the cores as CPU devices and the
+# persistent compilation cache.
 runtime.use_cpu_cores()
+runtime.enable_compilation_cache()
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402

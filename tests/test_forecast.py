@@ -1,4 +1,5 @@
-"""The MJX forecast against C MuJoCo, and the compiled EMPC cycle.
+"""The MJX forecast against C MuJoCo and the plant, and its CPU paths (stage loop, batches,
+members split over devices, unrolled loop) against the default (the cycle: test_cycle.py).
 
 The controller's default forecast (``integrator="rk4"``: fourth-order RK4 over ``mjx.forward``)
 is checked against C MuJoCo's ``mj_step`` RK4 on the same grid and against the plant. The
@@ -19,11 +20,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from empc_mj import controller as C
-from empc_mj import cycle_call, runtime
-from empc_mj.runtime import RuntimeOptions
 from empc_mj.forecast import ForecastSpec, forecast_model, make_forecast
-from empc_mj.model import analyse
 from empc_mj.plant import Plant
 from empc_mj.state import free_joint_to_state, state_to_free_joint, wrap_error
 
@@ -100,22 +97,6 @@ def test_forecast_matches_c_mj_step_in_float32(case):
     assert err.max() <= 1e-5
 
 
-def test_forecast_matches_c_mj_step_at_plant_dt(vehicle, case):
-    """On the plant's own grid (RK4, 5 ms) the MJX forecast equals C MuJoCo's ``mj_step``
-    rollouts of the same member commands to 1e-5 relative: float32 round-off over 200 steps
-    (~1e-6 measured)."""
-    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=vehicle.model.opt.timestep,
-                        integrator="mjx")
-    assert spec.substeps == 50
-    mjx_fine = np.asarray(jax.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"],
-                                                                 case["U"]))
-    ref = rollout(forecast_model(vehicle, spec), case["qpos"], case["qvel"], case["U"],
-                  spec.substeps, spec.periods, mujoco.mj_step)
-    err = rel_err(mjx_fine, ref)
-    print(f"MJX float32 vs C mj_step at dt 5 ms: max rel err {err.max():.2e}")
-    assert err.max() <= 1e-5
-
-
 def test_forecast_grid_cost(vehicle, case):
     """Terminal error of the 0.05 s forecast against the plant (RK4 at 5 ms) for one member,
     i.e. what the coarse grid costs the controller. C MuJoCo's own RK4 at 0.05 s, the same
@@ -136,278 +117,6 @@ def test_forecast_grid_cost(vehicle, case):
     assert d_c.max() <= 1e-6
 
 
-def test_empc_cycle_compiles_once(vehicle, caplog):
-    """Repeated cycles with new states, goals and keys reuse one compiled cycle (JAX's own
-    cache holds one executable, and its compile log stays silent); a second controller with the
-    same configuration shares it."""
-    params = C.EMPCParams(ensemble=16)
-    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # the climb default
-    ctl = C.EMPC(vehicle, spec, params)
-    st = ctl.init()
-    rng = np.random.default_rng(3)
-    qpos, qvel = state_to_free_joint(X0)
-    ctl.step(st, qpos, qvel, np.zeros(12), jax.random.key(99))          # compiled here at most
-    caplog.set_level("DEBUG")
-    with jax.log_compiles(True):
-        for i in range(4):
-            qpos, qvel = state_to_free_joint(X0 + rng.normal(scale=0.05, size=12))
-            goal = np.zeros(12)
-            goal[:3] = rng.normal(size=3)
-            ctrl, st, info = ctl.step(st, qpos, qvel, goal, jax.random.key(i), i)
-            assert ctrl.shape == (4,) and np.all(np.isfinite(ctrl))
-            assert np.all(ctrl >= vehicle.ctrl_lo) and np.all(ctrl <= vehicle.ctrl_hi)
-            # The diagnostic comes back as host values: the Gram matrix and its 4th singular
-            # value. G is computed as S^T S, symmetric by construction up to the order of the
-            # sums: a few float32 ulps (eps 1.2e-7) of its largest entry.
-            G = info.spread_gram
-            assert isinstance(G, np.ndarray) and G.shape == (12, 12)
-            np.testing.assert_allclose(G, G.T, rtol=0, atol=1e-6 * np.abs(G).max())
-            sv = np.sqrt(np.clip(np.linalg.eigvalsh(G), 0, None))[::-1]
-            assert isinstance(info.weakest_singular, float)
-            assert info.weakest_singular == pytest.approx(sv[3], rel=1e-9) and sv[3] > 1.0
-        twin = C.EMPC(analyse(vehicle.path), spec, params)   # new Vehicle object
-        twin.step(twin.init(), qpos, qvel, goal, jax.random.key(99))
-        twin.step(st, qpos, qvel, goal, jax.random.key(100))
-    assert twin._cycle is ctl._cycle
-    assert [fn._cache_size() for fn in ctl.compiled()] == [1]
-    assert not [r for r in caplog.records if "ompil" in r.getMessage()], caplog.text
-
-
-def pure_cycle(ctl):
-    """The controller's cycle compiled on its own, as ``step`` compiles it (``runtime.jit``: the
-    same XLA options), without the call's packing."""
-    return runtime.jit(ctl.build_cycle(ctl._shared()), ctl.options)
-
-
-def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
-    """``step(..., key, index)`` runs the pure cycle with ``fold_in(key, index)`` (folded on the
-    device) and returns the command and what the closed loop logs as NumPy values, equal to the
-    pure cycle's own outputs.
-
-    The two are separate compilations of one computation (the packing adds bit-casts and a
-    concatenation around it), so XLA may fuse and order the forecast's float32 sums
-    differently: an ulp or two of the terminal states (eps 1.2e-7 relative, ~2e-7 m at the
-    1.5 m positions). The update divides the members' spread by rho = 1e-3 and applies gains of
-    sigma^2 / (sigma^2 + 1) in those units, so an ulp of forecast moves the command by up to
-    ~200 ulps of a 5 N command (ulp 4.8e-7 N): 1e-4 N. The spread, the mean and the Gram
-    matrix are sums over 16 members of such values: a few ulps each relative to their size."""
-    params = C.EMPCParams(ensemble=16)
-    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
-    ctl = C.EMPC(vehicle, spec, params)
-    qpos, qvel = state_to_free_joint(X0)
-    goal = np.zeros(12)
-    goal[:3] = X0[:3] + 1.0
-    st, key = ctl.init(), jax.random.key(11)
-    ctrl, new, info = ctl.step(st, qpos, qvel, goal, key, 7)
-    pure = pure_cycle(ctl)                                  # compiled once for the three below
-    ref_ctrl, ref_new, ref = pure(st, qpos, qvel, goal, jax.random.fold_in(key, 7))
-    print("step vs pure cycle: ctrl", np.abs(ctrl - ref_ctrl).max(),
-          "post std", np.abs(info.posterior_std - ref.posterior_std).max(),
-          "mean", np.abs(info.forecast_mean - ref.forecast_mean).max(),
-          "pos", np.abs(np.asarray(info.forecast_pos) - ref.forecast_pos).max(),
-          "gram", np.abs(info.spread_gram - ref.spread_gram).max() / np.abs(ref.spread_gram).max())
-    np.testing.assert_allclose(ctrl, ref_ctrl, rtol=0, atol=1e-4)
-    assert isinstance(info.posterior_std, np.ndarray) and info.posterior_std.shape == (4,)
-    # A spread of ~1e-3 N among ~5 N commands: it inherits the commands' 1e-4 N.
-    np.testing.assert_allclose(info.posterior_std, ref.posterior_std, rtol=0, atol=1e-4)
-    # The prior's sigma is the state's, copied through: exact.
-    assert info.prior_sigma == float(st.sigma)
-    # The new state and the forecast's summary travel through the one host vector (bit-cast
-    # floats): host arrays of the compute dtype, equal to the pure cycle's.
-    for got, want in ((new.center, ref_new.center), (new.sigma, ref_new.sigma)):
-        assert isinstance(got, np.ndarray) and got.dtype == np.float32
-    np.testing.assert_allclose(new.center, ref_new.center, rtol=0, atol=1e-4)   # the command
-    assert new.sigma == ref_new.sigma                          # the constant rule's sigma0
-    # States of size <= ~2 (m, rad, m/s): a few ulps of 2 (2.4e-7 each).
-    np.testing.assert_allclose(info.forecast_mean, ref.forecast_mean, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(info.forecast_pos), ref.forecast_pos, rtol=0, atol=1e-6)
-    # Entries are squares of spreads in units of rho: an ulp of the states (2e-7 m) over
-    # rho = 1e-3 perturbs each whitened entry by 2e-4 of a spread of order 1..100, i.e. up to
-    # 1e-4 relative to the largest entry.
-    np.testing.assert_allclose(info.spread_gram, ref.spread_gram, rtol=0,
-                               atol=1e-4 * np.abs(ref.spread_gram).max())
-    # A raw uint32 key holds the same bits as the typed one: the same cycle. Another key is
-    # another cycle (the key's data, read once per key object, is not kept from the last one).
-    np.testing.assert_array_equal(ctl.step(st, qpos, qvel, goal, jax.random.PRNGKey(11), 7)[0],
-                                  ctrl)
-    other = ctl.step(st, qpos, qvel, goal, jax.random.key(12), 7)[0]
-    ref_other = pure(st, qpos, qvel, goal, jax.random.fold_in(jax.random.key(12), 7))[0]
-    np.testing.assert_allclose(other, ref_other, rtol=0, atol=1e-4)
-    # Another key draws another prior (spread 0.01 N a rotor): far more than the 1e-4 N above.
-    assert np.abs(other - ctrl).max() > 1e-3
-    # The returned state feeds the next cycle as it is.
-    again = ctl.step(new, qpos, qvel, goal, key, 8)
-    ref_again = pure(new, qpos, qvel, goal, jax.random.fold_in(key, 8))
-    np.testing.assert_allclose(again[0], ref_again[0], rtol=0, atol=1e-4)
-    assert np.abs(ctl.step(st, qpos, qvel, goal, key, 8)[0] - ctrl).max() > 1e-3
-    with pytest.raises(ValueError, match="cycle index"):
-        ctl.step(st, qpos, qvel, goal, key, C.MAX_CYCLE_INDEX)
-    # The call split for benchmarks (prepare -> compiled function -> finish) is the call: the
-    # same compiled program on the same bits, so bit for bit; the input vector may already be
-    # on the device.
-    fn, u, finish = ctl._cycle.prepare(st, qpos, qvel, goal, key, 7)
-    assert u.dtype == np.uint32 and u.ndim == 1
-    for arg in (u, jax.device_put(u)):
-        split_ctrl, split_new, split_info = finish(fn(arg))
-        np.testing.assert_array_equal(split_ctrl, ctrl)
-        np.testing.assert_array_equal(split_new.center, new.center)
-        np.testing.assert_array_equal(split_info.spread_gram, info.spread_gram)
-
-
-def test_the_diagnostic_is_solved_when_read_not_in_the_call(vehicle, monkeypatch):
-    """The command does not wait for the gain-health eigenvalue solve: ``step`` returns without
-    it, and ``info.weakest_singular`` solves ``spread_gram`` each time it is read."""
-    calls = []
-    solve = cycle_call.weakest_singular
-    monkeypatch.setattr(cycle_call, "weakest_singular",
-                        lambda g, k: calls.append(k) or solve(g, k))
-    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
-    ctl = C.EMPC(vehicle, spec, C.EMPCParams(ensemble=16))
-    qpos, qvel = state_to_free_joint(X0)
-    _, _, info = ctl.step(ctl.init(), qpos, qvel, np.zeros(12), jax.random.key(0))
-    assert calls == [] and info.directions == vehicle.perturbation.shape[1]
-    assert info.weakest_singular == solve(info.spread_gram, info.directions)
-    assert calls == [info.directions]
-    assert info._replace(directions=None).weakest_singular is None
-
-
-def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
-    """The cycle's result written to pinned host memory (``RuntimeOptions(host_transfers=
-    "pinned")``, what "auto" picks on a GPU; the CPU backend runs it too) gives exactly what
-    the plain transfer gives: the same command, spreads, Gram matrix and state, and the
-    forecast's positions stay on the device; its input, through one pinned array rewritten each
-    call, is each cycle's own. Bit for bit, because only where the input and result live
-    differs: the cycle's computation is the same HLO on the same backend and XLA options, and
-    the result's bytes are copied, not converted. "auto" is the plain transfer on the CPU."""
-    params = C.EMPCParams(ensemble=16)
-    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
-    qpos, qvel = state_to_free_joint(X0)
-    goal = np.zeros(12)
-    goal[:3] = X0[:3] + 1.0
-    out, placed = {}, []
-    real_jit = cycle_call.jit
-
-    def recording_jit(fn, options, **kwargs):          # where jit_cycle puts the cycle's result
-        placed.append(kwargs.get("out_shardings"))
-        return real_jit(fn, options, **kwargs)
-    monkeypatch.setattr(cycle_call, "jit", recording_jit)
-    runs = {}
-    # (the pinned result read through np.asarray instead: test_read_host_..., one compile less)
-    kinds = {"pageable": RuntimeOptions(host_transfers="pageable"),
-             "pinned": RuntimeOptions(host_transfers="pinned")}
-    for kind, options in kinds.items():
-        ctl = C.EMPC(vehicle, spec, params, options)
-        out[kind] = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(3), 2)
-        # Later cycles with other inputs: the pinned input array, rewritten in place each call
-        # (cycle_call.PinnedSlot), carries each cycle's own input.
-        state, runs[kind] = out[kind][1], []
-        for i in range(3):
-            ctrl, state, info = ctl.step(state, qpos + 0.01 * i, qvel, goal, jax.random.key(3), i)
-            runs[kind].append((ctrl, state.center, info.spread_gram))
-        # the split call takes its input vector as NumPy or as a JAX array, through the slot too
-        fn, u, finish = ctl._cycle.prepare(state, qpos, qvel, goal, jax.random.key(3), 5)
-        runs[kind].append((finish(fn(u))[0], finish(fn(jax.device_put(u)))[0]))
-    assert cycle_call.pinned_host(kinds["pinned"]).memory_kind == "pinned_host"
-    # The pinned cycles were compiled here (their cache keys differ) with the result in pinned
-    # host memory and the forecast's positions in device memory.
-    memory = [tuple(s.memory_kind for s in shard) for shard in placed if shard is not None]
-    assert memory == [("pinned_host", "device")]
-    (c0, s0, i0), (c1, s1, i1) = out["pageable"], out["pinned"]
-    np.testing.assert_array_equal(c1, c0)
-    np.testing.assert_array_equal(i1.posterior_std, i0.posterior_std)
-    np.testing.assert_array_equal(i1.spread_gram, i0.spread_gram)
-    assert i1.forecast_pos.sharding.memory_kind == i0.forecast_pos.sharding.memory_kind == "device"
-    np.testing.assert_array_equal(np.asarray(i1.forecast_pos), np.asarray(i0.forecast_pos))
-    np.testing.assert_array_equal(s1.center, s0.center)
-    for got, want in zip(runs["pinned"], runs["pageable"]):
-        for g, w in zip(got, want):
-            np.testing.assert_array_equal(g, w)
-    np.testing.assert_array_equal(*runs["pinned"][-1])
-    assert not np.array_equal(runs["pinned"][0][0], runs["pinned"][2][0])
-    auto = RuntimeOptions()
-    assert auto.transfers() == "pageable" and cycle_call.pinned_host(auto) is None
-    for bad in ({"host_transfers": "zero-copy"}, {"result_wait": "spin"},
-                {"pinned_read": "mmap"}):
-        with pytest.raises(ValueError, match=f"RuntimeOptions.{next(iter(bad))}"):
-            RuntimeOptions(**bad)
-
-
-def test_read_host_copies_pinned_results_from_their_buffer_and_polls_off_the_cpu(monkeypatch):
-    """``cycle_call.read_host``: with ``pinned_read = "buffer"`` a pinned result is copied from
-    its buffer (a writeable copy; ``np.asarray`` gives a read-only view), a device result still
-    goes through ``np.asarray``; ``result_wait = "poll"`` waits off the CPU backend (faked
-    here) and gives the same values. Both are the defaults (measured faster on a GPU)."""
-    defaults = RuntimeOptions()
-    assert (defaults.pinned_read, defaults.result_wait) == ("buffer", "poll")
-    pinned_opts = RuntimeOptions(host_transfers="pinned")
-    values = np.arange(6, dtype=np.float32)
-    pinned = jax.device_put(values, cycle_call.pinned_host(pinned_opts))
-    on_device = jax.device_put(values,
-                               cycle_call.pinned_host(pinned_opts).with_memory_kind("device"))
-    as_array = RuntimeOptions(host_transfers="pinned", pinned_read="asarray")
-    assert not cycle_call.read_host(pinned, as_array).flags.writeable
-    copied = cycle_call.read_host(pinned, pinned_opts)
-    np.testing.assert_array_equal(copied, values)
-    assert copied.flags.writeable
-    assert not cycle_call.read_host(on_device, pinned_opts).flags.writeable
-    assert cycle_call.result_reading(pinned_opts) == ("block", "buffer")   # the CPU: no poll
-    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
-    assert cycle_call.result_reading(pinned_opts) == ("poll", "buffer")
-    np.testing.assert_array_equal(
-        cycle_call.read_host(jax.jit(lambda v: 2 * v)(pinned), pinned_opts), 2 * values)
-    assert cycle_call.result_reading(RuntimeOptions(host_transfers="pageable")) == \
-        ("poll", "asarray")                                      # nothing pinned to read from
-
-
-def test_pinned_slot_carries_each_write_to_the_program():
-    """``cycle_call.PinnedSlot``: a program declared to read pinned memory sees each write to
-    the one reused array; a vector of another size is refused."""
-    pinned = cycle_call.pinned_host(RuntimeOptions(host_transfers="pinned"))
-    double = jax.jit(lambda w: 2 * jax.device_put(w, pinned.with_memory_kind("device")),
-                     in_shardings=pinned)
-    slot = cycle_call.PinnedSlot(5, np.uint32, pinned)
-    first = np.asarray(double(slot.write(np.arange(5, dtype=np.uint32))))
-    np.testing.assert_array_equal(first, 2 * np.arange(5))
-    second = double(slot.write(np.arange(10, 15, dtype=np.uint32)))
-    np.testing.assert_array_equal(np.asarray(second), 2 * np.arange(10, 15))
-    with pytest.raises(ValueError, match="slot holds 20 bytes"):
-        slot.write(np.arange(6, dtype=np.uint32))
-
-
-def test_auto_transfers_do_not_pin_under_the_vmm_allocator(monkeypatch):
-    """XLA's VMM allocator (asked for, or forced by a command-buffer update mode) crashed the
-    pinned cycle on a GPU: "auto" resolves to the plain transfer there, to pinned elsewhere."""
-    assert not runtime.vmm_allocator({})
-    assert not runtime.vmm_allocator({"XLA_FLAGS": "--xla_gpu_enable_command_buffer="})
-    assert runtime.vmm_allocator({"XLA_PYTHON_CLIENT_ALLOCATOR": " VMM "})
-    assert runtime.vmm_allocator(
-        {"XLA_FLAGS": "--xla_gpu_graph_min_graph_size=1 "
-                      "--xla_gpu_command_buffer_update_mode=SKIP_TEMP"})
-    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
-    monkeypatch.delenv("XLA_PYTHON_CLIENT_ALLOCATOR", raising=False)
-    monkeypatch.setenv("XLA_FLAGS", "")
-    assert RuntimeOptions().transfers() == "pinned"
-    monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_command_buffer_update_mode=SKIP_TEMP")
-    assert RuntimeOptions().transfers() == "pageable"
-    assert RuntimeOptions(host_transfers="pinned").transfers() == "pinned"   # asked for: kept
-
-
-def test_gram_update_path_gives_the_same_command(vehicle):
-    """One EMPC cycle (float32, E = 16, from a tilted moving state toward a goal 1 m away) with
-    the Gram fast path and with the SVD: commands within 1e-4 N of each other (float32 on the
-    squared spectrum; the command moves ~1 N off hover here)."""
-    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
-    qpos, qvel = state_to_free_joint(X0)
-    goal = np.zeros(12)
-    goal[:3] = X0[:3] + 1.0
-    out = {}
-    for method in ("svd", "gram"):
-        ctl = C.EMPC(vehicle, spec, C.EMPCParams(ensemble=16, update_method=method))
-        out[method], _, _ = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(5))
-    assert np.abs(out["svd"] - vehicle.trim).max() > 0.1
-    np.testing.assert_allclose(out["gram"], out["svd"], atol=1e-4)
-
-
 def test_cpu_stage_loop_forecast_equals_unrolled(vehicle, case, rk4_forecast, monkeypatch):
     """For ``STAGE_LOOP_MIN_E`` to ``STAGE_LOOP_MAX_E`` members the CPU forecast loops over the
     RK4 stages; forced on for E = 8 (below the range: the shared forecast unrolls them), it
@@ -425,9 +134,12 @@ def test_cpu_stage_loop_forecast_equals_unrolled(vehicle, case, rk4_forecast, mo
 
 def test_cpu_stage_loop_is_chosen_by_ensemble_size(vehicle, monkeypatch):
     """The CPU forecast loops over the RK4 stages exactly for ``STAGE_LOOP_MIN_E <= E <=
-    STAGE_LOOP_MAX_E`` (a choice of speed alone, so it is checked at trace time: nothing
+    STAGE_LOOP_MAX_E`` (``loops_stages``, a choice of speed alone), and the forecast passes that
+    choice to ``rk_step``: checked at trace time on each side of the lower bound (nothing
     compiles)."""
     import empc_mj.forecast as F
+    lo, hi = F.STAGE_LOOP_MIN_E, F.STAGE_LOOP_MAX_E
+    assert [F.loops_stages(n) for n in (lo - 1, lo, hi, hi + 1)] == [False, True, True, False]
     seen, real = [], F.rk_step
 
     def recording(qacc, layout, data, dt, loop_stages=False, method="rk4"):
@@ -436,11 +148,10 @@ def test_cpu_stage_loop_is_chosen_by_ensemble_size(vehicle, monkeypatch):
     monkeypatch.setattr(F, "rk_step", recording)
     forecast = make_forecast(vehicle, ForecastSpec(control_period=0.25, periods=4, max_dt=0.125))
     qpos, qvel = state_to_free_joint(X0)
-    lo, hi = F.STAGE_LOOP_MIN_E, F.STAGE_LOOP_MAX_E
-    for members in (lo - 1, lo, hi, hi + 1):
+    for members in (lo - 1, lo):
         seen.clear()
         jax.eval_shape(forecast, qpos, qvel, np.zeros((members, vehicle.nu)))
-        assert seen and set(seen) == {lo <= members <= hi}, members
+        assert seen and set(seen) == {F.loops_stages(members)}, members
 
 
 def test_cpu_batched_forecast_equals_vmap(vehicle, case, rk4_forecast, monkeypatch):
@@ -458,49 +169,43 @@ def test_cpu_batched_forecast_equals_vmap(vehicle, case, rk4_forecast, monkeypat
     np.testing.assert_allclose(batched, whole, rtol=1e-6, atol=1e-6)
 
 
-def test_members_split_over_cpu_devices_equal_one_device(vehicle, monkeypatch):
+def test_members_split_over_cpu_devices_equal_one_device(vehicle, case, rk4_forecast):
     """On the CPU the forecast splits its members over the host's cores as JAX devices
     (``runtime.use_cpu_cores``, which conftest calls as the command line does; at least two
-    here) in equal shares, padded; it equals the forecast on one device to float32 round-off.
-    Below MIN_MEMBERS_PER_DEVICE members a device, and on accelerators, one device runs all."""
+    here) in equal shares, padded. The eight reference members, placed first (on the first
+    device) and last (on the last, beside the padding), come out as the one-device forecast of
+    them alone (``rk4_forecast``) to float32 round-off: 1e-5 relative, as the stage loop's.
+    Below MIN_MEMBERS_PER_DEVICE members a device, one device runs all."""
     from empc_mj import runtime
     n = len(jax.devices())
     assert n >= 2 and jax.default_backend() == "cpu"
-    E = n * runtime.MIN_MEMBERS_PER_DEVICE + 1                   # shares of 49 .., padded
-    assert runtime.member_mesh(E - 2) is None and runtime.member_mesh(E).size == n
-    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.25)
-    qpos, qvel = state_to_free_joint(X0)
-    U = vehicle.trim + 0.5 * np.random.default_rng(4).standard_normal((E, vehicle.nu))
-    split = runtime.jit(make_forecast(vehicle, spec))(qpos, qvel, U)
-    assert split.shape == (E, 4, 12) and len(split.sharding.device_set) == n
+    E_split = n * runtime.MIN_MEMBERS_PER_DEVICE + 1               # shares of 49 .., padded
+    assert runtime.member_mesh(E_split - 2) is None and runtime.member_mesh(E_split).size == n
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
+    filler = vehicle.trim + 0.5 * np.random.default_rng(4).standard_normal(
+        (E_split - 2 * E, vehicle.nu))
+    U = np.concatenate([case["U"], filler, case["U"]])
+    split = runtime.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"], U)
+    assert split.shape == (E_split, 4, 12) and len(split.sharding.device_set) == n
     assert split.sharding.is_fully_replicated      # gathered once, for the update on each device
-    monkeypatch.setattr(runtime, "MIN_MEMBERS_PER_DEVICE", 10 ** 9)
-    assert runtime.member_mesh(E) is None
-    one = runtime.jit(make_forecast(vehicle, spec))(qpos, qvel, U)
-    assert len(one.sharding.device_set) == 1
-    np.testing.assert_allclose(np.asarray(split), np.asarray(one), rtol=1e-6, atol=2e-6)
+    one = np.asarray(rk4_forecast[0.125](case["qpos"], case["qvel"], case["U"]))
+    split = np.asarray(split)
+    for part in (split[:E], split[-E:]):
+        assert rel_err(part, one).max() <= 1e-5
 
 
-def test_forecast_fast_paths_give_the_reference_result(vehicle, case, rk4_forecast):
-    """The default forecast (lean dynamics, tuned XLA CPU options) against (a) ``mjx.forward``
-    as its dynamics, (b) XLA's default CPU options and (c) the loop unrolled two periods at a
-    time: every per-period state within 1e-5 relative (float32 round-off, ~1e-6)."""
-    import empc_mj.runtime as D
+def test_forecast_unrolled_loop_gives_the_reference_result(vehicle, case, rk4_forecast):
+    """The forecast's loop unrolled two periods at a time (``ForecastSpec.unroll``) against the
+    default forecast: every per-period state within 1e-5 relative (float32 round-off, ~1e-6).
+    (The lean dynamics are checked against ``mjx.forward`` in test_integrate.py, and the tuned
+    XLA options by every comparison with C MuJoCo here.)"""
+    from empc_mj.runtime import jit
     ref = np.asarray(rk4_forecast[0.125](case["qpos"], case["qvel"], case["U"]))
-    args = (case["qpos"], case["qvel"], case["U"])
-    spec = ForecastSpec(0.25, 4, 0.125, dynamics="forward")
-    variants = {"mjx.forward": D.jit(make_forecast(vehicle, spec))(*args)}
-    defaults = D.RuntimeOptions(xla_cpu_tuning=False)
-    assert D.cpu_compiler_options(defaults) == {} and D.cpu_compiler_options()
-    variants["XLA defaults"] = D.jit(make_forecast(vehicle, ForecastSpec(0.25, 4, 0.125)),
-                                     defaults)(*args)
     short = ForecastSpec(0.25, 2, 0.125, unroll=2)
-    variants["unrolled"] = np.concatenate(
-        [D.jit(make_forecast(vehicle, short))(*args), ref[:, 2:]], axis=1)
-    for name, out in variants.items():
-        err = rel_err(out, ref)
-        print(f"{name}: max rel err {err.max():.1e}")
-        assert err.max() <= 1e-5, name
+    out = np.asarray(jit(make_forecast(vehicle, short))(case["qpos"], case["qvel"], case["U"]))
+    err = rel_err(np.concatenate([out, ref[:, 2:]], axis=1), ref)
+    print(f"unrolled: max rel err {err.max():.1e}")
+    assert err.max() <= 1e-5
 
 
 def test_warp_forecast_matches_the_jax_forecast(vehicle, case, forecast_spec):

@@ -3,6 +3,7 @@ MuJoCo's RK4 (``mj_step``) on the same grid; the forecast's dynamics (dynamics.p
 ``mjx.forward``."""
 
 import contextlib
+import functools
 import io
 from pathlib import Path
 
@@ -56,22 +57,37 @@ def test_quat_rate_matches_mujoco_integration():
     np.testing.assert_allclose(np.asarray(quat_rate(q, w)), ref, atol=1e-5)
 
 
-@pytest.mark.parametrize("loop_stages", [False, True])
-def test_rk4_step_matches_c_rk4_on_free_ball_hinge(loop_stages):
-    """40 steps of 10 ms from a spinning, swinging state: qpos and qvel within 1e-5 (relative
-    above unit magnitude) of C MuJoCo's RK4 (both fourth order; float32 round-off ~1e-6), with
-    the four stages unrolled and as a loop."""
+@functools.lru_cache(maxsize=None)
+def chain():
+    """The free/hinge/ball chain: (MjModel, mjx model, joint layout, jitted step ``step(dx, h,
+    method)``), shared by the tests below so that each scheme compiles once. The stages run as
+    a loop, as the CPU forecast runs them for E in [100, 2048]; the unrolled stages equal the
+    loop to round-off (test_forecast.py) and meet the plant (test_forecast_grid.py)."""
     m = mujoco.MjModel.from_xml_string(XML)
+    mx, layout = mjx.put_model(m), JointLayout(m)
+    step = jax.jit(lambda dd, h, method: rk_step(make_qacc(mx), layout, dd, h, True, method),
+                   static_argnames="method")
+    return m, mx, layout, step
+
+
+def chain_data(mx, qpos, qvel, ctrl):
+    return mjx.make_data(mx).replace(qpos=np.asarray(qpos, np.float32),
+                                     qvel=np.asarray(qvel, np.float32),
+                                     ctrl=np.asarray(ctrl, np.float32))
+
+
+QVEL0 = np.array([0.3, -0.1, 0.2, 0.5, -0.4, 0.8, 1.5, 2.0, -1.0, 0.5])   # spinning, swinging
+
+
+def test_rk4_step_matches_c_rk4_on_free_ball_hinge():
+    """40 steps of 10 ms from a spinning, swinging state: qpos and qvel within 1e-5 (relative
+    above unit magnitude) of C MuJoCo's RK4 (both fourth order; float32 round-off ~1e-6)."""
+    m, mx, _, step = chain()
     d = mujoco.MjData(m)
-    d.qvel[:] = np.array([0.3, -0.1, 0.2, 0.5, -0.4, 0.8, 1.5, 2.0, -1.0, 0.5])
-    d.ctrl[:] = 0.3
-    mx = mjx.put_model(m)
-    layout = JointLayout(m)
-    step = jax.jit(lambda dd: rk_step(make_qacc(mx), layout, dd, m.opt.timestep, loop_stages))
-    dx = mjx.make_data(mx).replace(qpos=d.qpos.astype(np.float32), qvel=d.qvel.astype(np.float32),
-                                   ctrl=d.ctrl.astype(np.float32))
+    d.qvel[:], d.ctrl[:] = QVEL0, 0.3
+    dx = chain_data(mx, d.qpos, d.qvel, d.ctrl)
     for _ in range(40):
-        dx = step(dx)
+        dx = step(dx, np.float32(m.opt.timestep), "rk4")
         mujoco.mj_step(m, d)
     np.testing.assert_allclose(np.asarray(dx.qpos), d.qpos, atol=1e-5)
     np.testing.assert_allclose(np.asarray(dx.qvel), d.qvel, rtol=1e-5, atol=1e-5)
@@ -108,25 +124,18 @@ def test_rk6_step_against_a_fine_c_rk4_reference():
     """Eight RK6 steps of 50 ms over MJX's dynamics (float32) from the spinning, swinging state
     against C MuJoCo's RK4 at 0.1 ms (float64, converged): qpos within 1e-4 (measured 2.7e-5)
     and qvel within 2e-4 relative above unit magnitude (6.6e-5); RK4 on the same grid is ~40x
-    further off (1.0e-3), so this is the sixth-order scheme at work, not a lucky grid. The
-    stages run as a loop (which carries all seven; a third of the unrolled compile time); the
-    unrolled RK6 is checked against the plant in ``test_forecast_grid.py``."""
-    m = mujoco.MjModel.from_xml_string(XML)
-    qvel0 = np.array([0.3, -0.1, 0.2, 0.5, -0.4, 0.8, 1.5, 2.0, -1.0, 0.5])
+    further off (1.0e-3), so this is the sixth-order scheme at work, not a lucky grid."""
+    m, mx, _, step = chain()
     fine = mujoco.MjModel.from_xml_string(XML)
     fine.opt.timestep = 1e-4
     ref = mujoco.MjData(fine)
-    ref.qvel[:], ref.ctrl[:] = qvel0, 0.3
+    ref.qvel[:], ref.ctrl[:] = QVEL0, 0.3
     mujoco.mj_step(fine, ref, nstep=4000)
-    mx, layout = mjx.put_model(m), JointLayout(m)
     err = {}
     for method in ("rk6", "rk4"):
-        step = jax.jit(lambda dd: rk_step(make_qacc(mx), layout, dd, 0.05, True, method))
-        dx = mjx.make_data(mx).replace(qpos=m.qpos0.astype(np.float32),
-                                       qvel=qvel0.astype(np.float32),
-                                       ctrl=np.full(m.nu, 0.3, np.float32))
+        dx = chain_data(mx, m.qpos0, QVEL0, np.full(m.nu, 0.3))
         for _ in range(8):
-            dx = step(dx)
+            dx = step(dx, np.float32(0.05), method)
         err[method] = (np.abs(np.asarray(dx.qpos) - ref.qpos).max(),
                        (np.abs(np.asarray(dx.qvel) - ref.qvel) / np.maximum(1, np.abs(ref.qvel))).max())
     print(f"0.4 s at 50 ms steps vs C RK4 at 0.1 ms (qpos, qvel): {err}")
@@ -175,7 +184,7 @@ def test_smooth_qacc_matches_mjx_forward(path):
     both float32, on shipped models (site rotors, one-site thrust and moments, fluid drag) and on
     a free/hinge/ball chain with joint damping (passive forces), at 4 random states and commands
     with random applied forces (qfrc_applied, xfrc_applied): within 1e-5 relative to max |qacc|
-    (measured ~1e-7). ``applied=False`` is checked on the same states without applied forces."""
+    (measured ~1e-7). ``applied=False`` is checked on the quadrotor's states without them."""
     m = (mujoco.MjModel.from_xml_string(XML) if path == "free-ball-hinge"
          else mujoco.MjModel.from_xml_path(str(path)))
     if m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST:
@@ -191,7 +200,11 @@ def test_smooth_qacc_matches_mjx_forward(path):
     pushed = free.replace(qfrc_applied=stack(rng.standard_normal((4, m.nv))),
                           xfrc_applied=stack(rng.standard_normal((4, m.nbody, 6))))
     forward = jax.jit(jax.vmap(lambda dd: mjx.forward(mx, dd).qacc))
-    for dx, applied in ((pushed, True), (free, False)):
+    # the default forecast has no applied forces (the estimator's wrench brings them): that
+    # variant once, on the paper's quadrotor, so that each model compiles two programs
+    cases = ((pushed, True), (free, False)) if getattr(path, "stem", "") == "quadrotor" else \
+        ((pushed, True),)
+    for dx, applied in cases:
         ref = np.asarray(forward(dx))
         got = np.asarray(jax.jit(jax.vmap(lambda dd: smooth_qacc(mx, dd, applied)))(dx))
         np.testing.assert_allclose(got, ref, atol=1e-5 * np.abs(ref).max())

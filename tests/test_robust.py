@@ -87,7 +87,7 @@ def test_sigterm_writes_every_output_and_exits_143(stopped_runs):
     assert m["status"] == "interrupted" and "SIGTERM" in m["stopped"]
     with np.load(out / "trajectory.npz") as f:
         K = len(f["t"])
-        assert 0 < K < 480 and m["cycles"] == K
+        assert 0 < K < 8000 and m["cycles"] == K     # stopped in flight: 1000 s are 8000 cycles
         np.testing.assert_allclose(f["t"], 0.125 * np.arange(K))
         assert all(len(f[k]) == K for k in f.files)
     assert len(list((out / "figures").glob("*.png"))) == 4
@@ -290,6 +290,8 @@ def test_the_recorder_sends_columns_a_second_apart_not_a_log_call_per_value(tmp_
     assert calls == {"log": 0, "send_columns": 0}
     now[0] = 1.0
     rec.on_cycle(6, 1.5, np.zeros(12), vehicle.trim.copy(), schedule.goal, info, schedule)
-    entities = 4 + 3 * vehicle.nu + 2 + 2 * 12 + 1    # quad, track, goal, forecast; the plots
+    # quad, track, goal, forecast; per actuator command, trim, spread; prior sigma,
+    # weakest singular value, dropped members; per state variable value and goal; the error
+    entities = 4 + 3 * vehicle.nu + 3 + 2 * 12 + 1
     assert calls == {"log": 0, "send_columns": entities}
     rec.close()
