@@ -32,7 +32,7 @@ def plot_scenario(root: Path, scen: str, runs: list, controllers: list) -> list[
     if not trajs:
         return []
     cfg = RunConfig.load(root / trajs[0][0]["dir"] / "config.json")
-    W = np.asarray(cfg.waypoints, float)[:, :3]
+    W = np.asarray(cfg.waypoints, float).reshape(-1, 12)[:, :3]   # none with a trajectory
     start = np.asarray(cfg.initial_state, float)[:3]
     pts = np.vstack([W, start[None]])
     lo, hi = pts.min(axis=0) - 0.5, pts.max(axis=0) + 0.5

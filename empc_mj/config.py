@@ -14,6 +14,7 @@ from .sampling import SPREAD_RULES
 from .state import NSTATE
 
 ZERO_STATE = (0.0,) * NSTATE
+OBJECTIVES = ("terminal", "trajectory")
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,13 @@ class RunConfig:
     initial_state: tuple[float, ...] = ZERO_STATE
     waypoints: tuple[tuple[float, ...], ...] = ()   # goals in the paper's 12 variables
     switch_mae: float | None = None       # next waypoint when the 12-variable MAE drops below
+    # Trajectory tracking (references.py, docs/tracking.md): a moving reference instead of the
+    # waypoints (which then stay empty; the run starts at rest on the reference's start).
+    trajectory: dict | None = None        # {"shape", "size", "period", "center", "yaw", ...}
+    objective: str = "terminal"           # "terminal": the horizon's end (the paper's M^term);
+                                          # "trajectory": every period (M^traj, stacked)
+    objective_indicators: tuple[int, ...] = ()   # o_n per period (1: in the objective); ()
+                                          # all ones
     # The world (world.py, world_settings.py): how the flown vehicle and what the controller
     # receives differ from the controller's model. The defaults are the identical twin.
     plant_model: str | None = None        # MJCF of the plant (None: ``model``), same actuators
@@ -103,8 +111,10 @@ class RunConfig:
             bad(f"duration {self.duration} s is shorter than one control period")
         if len(self.initial_state) != NSTATE:
             bad(f"initial_state must have {NSTATE} entries")
-        if not self.waypoints or any(len(w) != NSTATE for w in self.waypoints):
+        if self.trajectory is None and (not self.waypoints
+                                        or any(len(w) != NSTATE for w in self.waypoints)):
             bad(f"waypoints must be a non-empty list of {NSTATE}-vectors")
+        self._validate_tracking(bad)
         if self.switch_mae is not None and not self.switch_mae > 0:
             bad(f"switch_mae must be positive or null, got {self.switch_mae!r}")
         if not isinstance(self.controller_options, dict):
@@ -128,6 +138,29 @@ class RunConfig:
         from .estimation_settings import EstimationSettings
         EstimationSettings.from_config(self)       # ... and on a bad estimator setting
         return self
+
+    def _validate_tracking(self, bad) -> None:
+        from .forecast import ForecastSpec
+        from .references import Reference
+        if self.trajectory is not None:
+            if self.waypoints or self.switch_mae is not None:
+                bad("a trajectory replaces the goal: it cannot be set on a scenario with a fixed "
+                    "goal or waypoints (use figure8, circle or helix)")
+            if any(self.initial_state):
+                bad("with a trajectory the run starts at rest on the reference's start: "
+                    "leave initial_state at zeros")
+            Reference.from_dict(self.trajectory)           # one line on a bad shape
+        if self.objective not in OBJECTIVES:
+            bad(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        o = self.objective_indicators
+        if o and (self.objective != "trajectory" or len(o) != self.horizon_steps
+                  or any(v not in (0, 1) for v in o) or not any(o)):
+            bad(f"objective_indicators must be {self.horizon_steps} entries of 0 or 1, not all 0, "
+                f"with objective trajectory; got {list(o)}")
+        spec = ForecastSpec(self.control_period, self.horizon_steps, self.forecast_max_dt)
+        if self.objective == "trajectory" and spec.periods_per_step != 1:
+            bad("objective trajectory needs a state every period: forecast_max_dt must be below "
+                f"two control periods ({2 * self.control_period:g} s)")
 
     # --- JSON ----------------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -163,7 +196,7 @@ class RunConfig:
 
 
 
-_OPTIONAL_OBJECTS = {"plant_model": str, "plant_scale": dict, "wind": dict,
+_OPTIONAL_OBJECTS = {"plant_model": str, "plant_scale": dict, "wind": dict, "trajectory": dict,
                      "sensor_noise": (dict, str), "rotor_failure": dict}
 
 
@@ -173,6 +206,11 @@ def _coerce(key: str, value):
         return tuple(float(x) for x in value)
     if key == "waypoints":
         return tuple(tuple(float(x) for x in w) for w in value)
+    if key == "objective_indicators":
+        if not isinstance(value, (list, tuple)) or not all(
+                isinstance(v, int) and not isinstance(v, bool) for v in value):
+            raise TypeError(key)
+        return tuple(value)
     if key == "estimate":
         if isinstance(value, str):
             return (value,)

@@ -10,6 +10,7 @@ cache and the call are the controllers' common scaffold (``controller_base``, ``
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import jax
@@ -20,7 +21,7 @@ from .controller_base import (ControllerParams, ControllerState, SamplingControl
 from .cycle_call import MAX_CYCLE_INDEX, CycleInfo
 from .sampling import SELECTIONS, sample_prior, select
 from .state import ANGLE_MASK
-from .update import empc_update
+from .update import empc_update, trajectory_update
 
 __all__ = ["EMPC", "EMPCParams", "CycleInfo", "MAX_CYCLE_INDEX"]
 
@@ -48,9 +49,19 @@ class EMPCParams(ControllerParams):
                                 "the paper's square-root form (svd) or the same gain from the "
                                 "small Gram matrix (gram, faster on a GPU)")
 
+    # From the config's top level only (the closed loop builds the goals to match them):
+    objective: str = "terminal"          # "terminal" or "trajectory" (every period's goal)
+    indicators: tuple = ()               # o_n per period, () every period
+
     @classmethod
     def config_defaults(cls, config) -> dict:
         return {name: getattr(config, name) for name in cls.options()}
+
+    @classmethod
+    def from_config(cls, config) -> "EMPCParams":
+        params = super().from_config(config)
+        return dataclasses.replace(params, objective=config.objective,
+                                   indicators=tuple(config.objective_indicators))
 
 
 class EMPC(SamplingController):
@@ -69,13 +80,21 @@ class EMPC(SamplingController):
             # sample: the first guess around the last command, in the vehicle's wrench basis
             U = sample_prior(k_prior, state.center, state.sigma, sh.P, p.ensemble, sh.lo,
                              sh.hi)                                           # (E, nu)
-            # forecast: every member's command held over the horizon
-            Z_hat = sh.forecast(qpos, qvel, U, phys)[:, -1, :]                # (E, 12)
-            goal = jnp.asarray(goal, U.dtype)
-            # update: the ensemble Kalman analysis toward the goal
-            U_post = empc_update(U, Z_hat, goal, sh.rho, angle_mask=mask, key=k_goal,
-                                 perturb_goals=p.perturb_goals, svd_rtol=p.svd_rtol,
-                                 ctrl_lo=sh.lo, ctrl_hi=sh.hi, method=p.update_method)
+            options = dict(angle_mask=mask, key=k_goal, perturb_goals=p.perturb_goals,
+                           svd_rtol=p.svd_rtol, ctrl_lo=sh.lo, ctrl_hi=sh.hi,
+                           method=p.update_method)
+            if p.objective == "trajectory":       # every period against the reference
+                Z_all = sh.forecast(qpos, qvel, U, phys)                      # (E, N, 12)
+                goals = jnp.asarray(goal, U.dtype).reshape(Z_all.shape[1:])   # (N, 12)
+                U_post = trajectory_update(U, Z_all, goals, sh.rho, p.indicators or None,
+                                           **options)
+                Z_hat = Z_all[:, -1, :]                                       # (E, 12)
+            else:
+                # forecast: every member's command held over the horizon
+                Z_hat = sh.forecast(qpos, qvel, U, phys)[:, -1, :]            # (E, 12)
+                goal = jnp.asarray(goal, U.dtype)
+                # update: the ensemble Kalman analysis toward the goal
+                U_post = empc_update(U, Z_hat, goal, sh.rho, **options)
             # select: the plant's command from the posterior ensemble
             ctrl = select(U_post, p.selection)                                # (nu,)
             post_std = jnp.std(U_post, axis=0, ddof=1)                        # (nu,)

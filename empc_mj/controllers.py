@@ -47,6 +47,9 @@ def controller_params(config):
                         f"{config.cycles} control cycles; at most {MAX_CYCLE_INDEX} (the cycle "
                         "index travels exactly in float32)")
     cls = CONTROLLERS[config.controller]
+    if cls is not EMPC and config.objective != "terminal":
+        raise UserError(f"invalid configuration: objective trajectory is EMPC's; controller "
+                        f"{config.controller} takes a terminal goal")
     if config.estimator != "none" and not issubclass(cls, SamplingController):
         raise UserError(f"invalid configuration: controller {config.controller} plans on the "
                         "host and takes no estimator; use estimator none, or a controller on "

@@ -176,10 +176,12 @@ def _spread(fig, t, std, prior, names, title):
     fig.suptitle(f"{title}: control ensemble spread")
 
 
-def _track(fig, t, x, g, waypoints, title):
+def _track(fig, t, x, g, waypoints, title, reference=None):
     p = x[:, :3]
     start = p[:1]                                   # empty for a run with no rows
-    if waypoints is not None:
+    if reference is not None:                       # a moving reference: its path, no goals
+        wp, legs = np.zeros((0, 3)), np.asarray(reference, float).reshape(-1, 3)
+    elif waypoints is not None:
         wp = np.asarray(waypoints, float).reshape(-1, NSTATE)[:, :3]
         legs = np.vstack([wp, wp[:1]]) if len(wp) >= 3 else wp
     else:
@@ -193,7 +195,8 @@ def _track(fig, t, x, g, waypoints, title):
     for ax, dims in views:
         cols = lambda a: [a[..., d] for d in dims]  # noqa: E731
         if len(legs) >= 2:
-            ax.plot(*cols(legs), color="red", lw=1.2, label="planned track")
+            ax.plot(*cols(legs), color="red", lw=1.2,
+                    label="reference" if reference is not None else "planned track")
         if len(wp) and len(start):
             ax.plot(*cols(np.vstack([start, wp[:1]])), color="red", ls=":", lw=1.0)
         if len(wp):
@@ -223,8 +226,10 @@ def _track(fig, t, x, g, waypoints, title):
     _floor_note(err_ax, err, floor)
     err_ax.set_yscale("log")
     err_ax.set_xlabel("time [s]")
-    err_ax.set_ylabel("|position - goal| [m]")
-    err_ax.set_title("position error", fontsize=10)
+    err_ax.set_ylabel("|position - reference| [m]" if reference is not None
+                      else "|position - goal| [m]")
+    err_ax.set_title("tracking error" if reference is not None else "position error",
+                     fontsize=10)
     _log_grid(err_ax)
     fig.suptitle(f"{title}: flight track")
 
@@ -264,13 +269,16 @@ def _estimation(fig, t, x, traj, names, dof, title):
 
 
 def make_figures(traj, out_dir, *, title: str, trim, actuator_names,
-                 waypoints=None, param_names=(), observed: int = 12) -> list[Path]:
+                 waypoints=None, param_names=(), observed: int = 12,
+                 reference=None) -> list[Path]:
     """Write states.png, controls.png, spread.png and track.png into ``out_dir`` (and
     estimation.png for a run with an estimator); their paths.
 
     ``traj``: t (K,), state (K,12), ctrl (K,nu), ctrl_std (K,nu), goal (K,12), prior_sigma (K,);
     with an estimator also estimate (K,12), params and params_std (K,P), nis (K,).
-    ``trim``: (nu,) hover command. ``waypoints``: optional (W,12) flight plan for the track.
+    ``trim``: (nu,) hover command. ``waypoints``: optional (W,12) flight plan for the track;
+    ``reference``: optional (T, 3) positions of a moving reference, drawn as its path (the
+    rows' ``goal`` is then the reference at each cycle, drawn in states.png).
     ``param_names`` (P,) and ``observed`` (the NIS' degrees of freedom) label estimation.png.
     """
     trim = np.atleast_1d(np.asarray(trim, float))
@@ -288,7 +296,7 @@ def make_figures(traj, out_dir, *, title: str, trim, actuator_names,
             (FIGURE_FILES[1], (10, 1.0 + 2.6 * rows),
              lambda f: _controls(f, t, u, trim, names, title)),
             (FIGURE_FILES[2], (8, 4.5), lambda f: _spread(f, t, std, prior, names, title)),
-            (FIGURE_FILES[3], (11, 9), lambda f: _track(f, t, x, g, waypoints, title))]
+            (FIGURE_FILES[3], (11, 9), lambda f: _track(f, t, x, g, waypoints, title, reference))]
     if getattr(traj, "estimate", None) is not None:
         jobs.append((ESTIMATION_FIGURE, (10, 10), lambda f: _estimation(
             f, t, x, traj, list(param_names), observed, title)))

@@ -79,9 +79,11 @@ def compute_metrics(traj, config, *, wall_time_s: float, waypoints_reached: int,
     err = wrap_error(x - g)
     wp = traj.waypoint_index
     # Where each leg started: the initial state for the first goal, else the previous waypoint.
-    W = np.asarray(config.waypoints, float)
-    prev = np.where(wp[:, None] == 0, np.asarray(config.initial_state)[None, :],
-                    W[(wp - 1) % len(W)])
+    W = np.asarray(config.waypoints, float).reshape(-1, 12)
+    trajectory = getattr(config, "trajectory", None)      # a config-like object may lack it
+    start = x[:1] if trajectory is not None else np.asarray(config.initial_state)[None]
+    prev = (np.where(wp[:, None] == 0, start, W[(wp - 1) % len(W)]) if len(W)
+            else np.broadcast_to(start, x.shape))
     over = overshoot_per_axis(x, g, prev)
     m.update({
         "settle_time_s": settle_time(t, pos_err) if len(W) == 1 else None,
@@ -101,6 +103,9 @@ def compute_metrics(traj, config, *, wall_time_s: float, waypoints_reached: int,
     })
     if trim is not None:
         m["control_effort"] = control_effort(traj.ctrl, trim, config.control_period)
+    if trajectory is not None:
+        from .references import Reference
+        m.update(tracking_metrics(t, x, g, Reference.from_dict(trajectory).period))
     if len(W) > 1:
         m.update(waypoint_metrics(t, x, wp, W, waypoints_reached, config.control_period))
     if getattr(traj, "estimate", None) is not None:
@@ -130,6 +135,18 @@ def estimation_metrics(traj, config) -> dict:
                                else bool(band[0] <= mean_nis <= band[1])),
             "params_final": dict(zip(names, np.asarray(traj.params)[-1].tolist())),
             "params_std_final": dict(zip(names, np.asarray(traj.params_std)[-1].tolist()))}
+
+
+def tracking_metrics(t, x, reference, period: float) -> dict:
+    """The distance from the reference at the same time, RMS and max, from the end of the
+    reference's first period on (the run starts at rest on a moving reference: the first
+    period is the catching up); None for a run shorter than that."""
+    after = t >= period - 1e-9 * max(1.0, period)
+    if not np.any(after):
+        return {"tracking_rms_m": None, "tracking_max_m": None, "tracking_from_s": period}
+    d = np.linalg.norm(x[after][:, POS] - reference[after][:, POS], axis=1)
+    return {"tracking_rms_m": float(np.sqrt(np.mean(d ** 2))), "tracking_max_m": float(d.max()),
+            "tracking_from_s": float(period)}
 
 
 def waypoint_metrics(t, x, wp, W, reached, dt) -> dict:

@@ -37,7 +37,13 @@ def draw_figures(traj, config: RunConfig, vehicle, out_dir: Path, note: str = ""
         traj = SimpleNamespace(**traj)
     title = f"{config.scenario} — {vehicle.name}" + (f" [{note}]" if note else "")
     estimation = EstimationSettings.from_config(config)
-    return make_figures(traj, out_dir, title=title,
+    reference = None
+    if config.trajectory is not None:     # the reference path, finer than the cycles
+        from .references import Reference
+        t_end = float(np.max(traj.t, initial=0.0)) + config.control_period
+        reference = Reference.from_dict(config.trajectory).goals(
+            np.linspace(0.0, t_end, max(2, int(t_end / 0.02))))[:, :3]      # (T, 3)
+    return make_figures(traj, out_dir, title=title, reference=reference,
                         trim=vehicle.trim, actuator_names=vehicle.actuator_names,
                         waypoints=np.asarray(config.waypoints) if len(config.waypoints) > 1
                         else None, param_names=estimation.params.names,
@@ -121,6 +127,9 @@ def summary(m: dict) -> str:
              f"solve time per cycle {f('solve_time_ms_median', '{:.3g}', ' ms')} median, "
              f"{f('solve_time_ms_p99', '{:.3g}', ' ms')} p99"
              + (f", solver failures {m['solver_failures']}" if "solver_failures" in m else "")]
+    if m.get("tracking_rms_m") is not None:
+        lines.append(f"tracking error from t = {m['tracking_from_s']:g} s: RMS "
+                     f"{f('tracking_rms_m', unit=' m')}, max {f('tracking_max_m', unit=' m')}")
     if "waypoints_reached" in m:
         lines.append(f"waypoints reached {m['waypoints_reached']} (laps {m['laps_completed']}), "
                      f"cross-track RMS {f('cross_track_rms_m', unit=' m')}, "

@@ -72,6 +72,32 @@ def hexa_rotor_out() -> RunConfig:
                      rotor_failure={"rotor": 0, "time": 20.0, "efficiency": 0.0})
 
 
+# --- trajectory tracking (references.py): every period of the horizon against the reference ----
+
+def _tracking(name, trajectory, duration) -> RunConfig:
+    return RunConfig(scenario=name, duration=duration, control_period=0.25, horizon_steps=4,
+                     ensemble=100, trajectory=trajectory, objective="trajectory")
+
+
+def figure8() -> RunConfig:
+    """Track a figure-eight 2 m wide and 1 m deep at 1 m height, once every 12 s (up to
+    0.74 m/s), yaw fixed, for two laps; objective trajectory, as climb's horizon."""
+    return _tracking("figure8", {"shape": "figure8", "size": 1.0, "period": 12.0}, 24.0)
+
+
+def circle() -> RunConfig:
+    """Track a circle of radius 1 m at 1 m height once every 6 s (1.05 m/s, 1.1 m/s^2), yaw
+    along the path, for three laps."""
+    return _tracking("circle", {"shape": "circle", "size": 1.0, "period": 6.0,
+                                "yaw": "tangent"}, 18.0)
+
+
+def helix() -> RunConfig:
+    """Track a helix of radius 1 m climbing 0.25 m a turn, one turn every 8 s, for two turns."""
+    return _tracking("helix", {"shape": "helix", "size": 1.0, "period": 8.0, "pitch": 0.25},
+                     16.0)
+
+
 SCENARIOS: dict[str, Callable[[], RunConfig]] = {
     "climb": climb,
     "waypoints": waypoints,
@@ -80,6 +106,9 @@ SCENARIOS: dict[str, Callable[[], RunConfig]] = {
     "hover-wind": hover_wind,
     "waypoints-noisy": waypoints_noisy,
     "hexa-rotor-out": hexa_rotor_out,
+    "figure8": figure8,
+    "circle": circle,
+    "helix": helix,
 }
 
 

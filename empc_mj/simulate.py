@@ -19,8 +19,9 @@ import numpy as np
 
 from .config import RunConfig
 from .controllers import build_controller
-from .goals import GoalSchedule
+from .goals import Goals
 from .model import Vehicle, analyse
+from .references import reference_of
 from .state import state_to_free_joint
 from .stopping import interruptible
 from .update import weakest_singular
@@ -116,14 +117,17 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
     """
     vehicle = vehicle or analyse(config.model)
     world = world or build_world(config, vehicle)
-    world.reset(np.asarray(config.initial_state))
+    reference = reference_of(config, gravity=-float(vehicle.model.opt.gravity[2]))
+    x0 = np.asarray(config.initial_state) if reference is None else reference.start_state()
+    world.reset(x0)
     plant = world.plant
     # The plant's own coordinates go to the controller while they are what it would be sent
     # anyway (same model, exact measurement): the identical twin stays bit for bit.
     exact_view = world.settings.plant_model is None and world.sensor.exact \
         and world.delay_steps == 0
     controller = controller or build_controller(config, vehicle)
-    schedule = GoalSchedule(config.waypoints, config.switch_mae)
+    goals = Goals(config, reference)
+    schedule = goals.schedule
     cstate = controller.init()
     base_key = jax.random.key(config.seed)
     K, nu = config.cycles, vehicle.nu
@@ -137,8 +141,8 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
             # Compile (or load from the persistent cache) outside the timed loop: the cycle is
             # pure, so a call on the initial state changes nothing.
             qpos0, qvel0 = ((plant.qpos, plant.qvel) if exact_view
-                            else controller_coordinates(vehicle, config.initial_state))
-            controller.step(cstate, qpos0, qvel0, np.asarray(config.waypoints[0]), base_key)
+                            else controller_coordinates(vehicle, x0))
+            controller.step(cstate, qpos0, qvel0, goals.at(0.0)[1], base_key)
             compile_s = time.perf_counter() - start
             start, flying = time.perf_counter(), True
             for k in range(K):
@@ -148,11 +152,11 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
                     status, message = "diverged", f"plant state became non-finite at t = {t:.3f} s"
                     break
                 y = x if exact_view else world.measure(k)
-                schedule.update(y)              # the flight plan runs on what the vehicle knows
-                goal = schedule.goal.copy()
+                # the flight plan runs on what the vehicle knows
+                goal, controller_goal = goals.at(t, y)
                 qpos, qvel = ((plant.qpos, plant.qvel) if exact_view
                               else controller_coordinates(vehicle, y))
-                ctrl, cstate, info = controller.step(cstate, qpos, qvel, goal,
+                ctrl, cstate, info = controller.step(cstate, qpos, qvel, controller_goal,
                                                      base_key, k)  # fold_in(base_key, k) inside
                 if not np.all(np.isfinite(ctrl)):
                     status, message = "diverged", f"non-finite command at t = {t:.3f} s"

@@ -7,10 +7,13 @@ Control I", section "Ensemble Control"; everything else in the package feeds it 
 from __future__ import annotations
 
 import jax
+import jax.scipy.linalg
 import jax.numpy as jnp
 import numpy as np
 
 from .linalg import spd_solve
+
+UNROLLED_MAX = 12   # the Gram solve is unrolled (linalg.spd_solve) up to this many variables
 
 
 def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goals=False,
@@ -79,13 +82,62 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
         U_post = U + ((D @ W) * inv) @ (W.T @ (S.T @ A))            # (E, nu)
     elif method == "gram":
         G = S.T @ S + jnp.eye(S.shape[1], dtype=S.dtype)            # (O, O) = W (Sigma^2+I) W^T
-        U_post = U + D @ spd_solve(G, S.T @ A)                      # (E, nu)
+        if S.shape[1] <= UNROLLED_MAX:
+            U_post = U + D @ spd_solve(G, S.T @ A)                  # (E, nu)
+        else:    # a stacked trajectory objective: an unrolled O^3 solve would not compile
+            U_post = U + D @ jax.scipy.linalg.solve(G, S.T @ A, assume_a="pos")
     else:
         raise ValueError(f"unknown method {method!r}")
     if ctrl_lo is not None or ctrl_hi is not None:
         U_post = jnp.clip(U_post, ctrl_lo, ctrl_hi)
     return U_post
 
+
+def trajectory_update(U, Z_hat, goals, rho, indicators=None, *, angle_mask=None, **options):
+    r"""The trajectory-tracking update U+ = U M^traj from every period's forecast (pure).
+
+    The paper's fixed-interval controller ("Finite-Interval Trajectory Tracking Controller")
+    specifies z_n over the horizon (0, N] where the indicator o_n = 1 and combines the
+    per-period updates, U^traj = U prod_n M_n^sel (M_n^sel = M_n if o_n = 1, else I). Here the
+    periods' performance variables are stacked into one vector, the batch form of the same
+    Bayesian update: with Z^s = [Z_n]_{o_n = 1} (E, O |o|), z^s = [z_n]_{o_n = 1} and
+    C_zz^s = blockdiag(diag(rho^2), ...), the objective
+
+        J(u) = 1/2 sum_{n: o_n = 1} (z_n - G_n(x_0, u))^T C_zz^{-1} (z_n - G_n(x_0, u))
+             + 1/2 (u - u_bar)^T C_uu^{-1} (u - u_bar)
+
+    is the terminal one of ``empc_update`` on the stacked variables, so
+
+        u+_e = u_e + C_uz^s (C_zz_hat^s + C_zz^s)^{-1} (z^s - z_hat^s_e),
+
+    one square-root solve of S^s = diag(1/rho^s) Z~^s / sqrt(E-1) (E, O |o|). For a linear map
+    u -> z_n and exact (square-root) per-period updates that carry each later period's forecast
+    through the earlier updates (Z_m <- Z_m M_n, the smoother's sequential form), the product
+    and the stack are the same posterior, independent observations being assimilable in any
+    grouping; the stack needs no (E, E) message and no order. With the single indicator
+    o = (0, ..., 0, 1) it is ``empc_update`` on the terminal state, bit for bit.
+
+    Args:
+      U: (E, nu) prior control ensemble (with control knots, the knots flattened: (E, K nu)).
+      Z_hat: (E, N, O) forecast performance variables at the end of each period.
+      goals: (N, O) the reference z_n at the end of each period.
+      rho: (O,) per-variable tolerances, the same in every period.
+      indicators: N flags o_n (Python bools or 0/1, static); None: every period.
+      angle_mask: (O,) bool, wrapped variables; ``options`` go to ``empc_update``.
+
+    Returns:
+      (E, nu) posterior control ensemble.
+    """
+    E, N, O = Z_hat.shape
+    keep = np.asarray([n for n in range(N) if indicators is None or indicators[n]])  # static
+    if len(keep) == 1:                                                # M^term, as it is
+        return empc_update(U, Z_hat[:, keep[0]], goals[keep[0]], rho, angle_mask=angle_mask,
+                           **options)
+    if len(keep) < N:
+        Z_hat, goals = Z_hat[:, keep], goals[keep]
+    stack = lambda a: None if a is None else jnp.tile(jnp.asarray(a), len(keep))  # noqa: E731
+    return empc_update(U, Z_hat.reshape(E, len(keep) * O), goals.reshape(len(keep) * O),
+                       stack(rho), angle_mask=stack(angle_mask), **options)   # (E, nu)
 
 
 def whitened_anomalies(Z_hat, rho, angle_mask=None):
