@@ -56,6 +56,8 @@ class RunConfig:
                                           # "trajectory": every period (M^traj, stacked)
     objective_indicators: tuple[int, ...] = ()   # o_n per period (1: in the objective); ()
                                           # all ones
+    control_knots: int = 1                # piecewise-constant commands over the horizon (1:
+                                          # the paper's held command)
     # The world (world.py, world_settings.py): how the flown vehicle and what the controller
     # receives differ from the controller's model. The defaults are the identical twin.
     plant_model: str | None = None        # MJCF of the plant (None: ``model``), same actuators
@@ -161,6 +163,11 @@ class RunConfig:
         if self.objective == "trajectory" and spec.periods_per_step != 1:
             bad("objective trajectory needs a state every period: forecast_max_dt must be below "
                 f"two control periods ({2 * self.control_period:g} s)")
+        K = self.control_knots
+        if isinstance(K, bool) or not isinstance(K, int) or K < 1 \
+                or self.horizon_steps % K or (self.horizon_steps // K) % spec.periods_per_step:
+            bad(f"control_knots must be an integer >= 1 that divides horizon_steps "
+                f"({self.horizon_steps}) into segments of whole forecast steps, got {K!r}")
 
     # --- JSON ----------------------------------------------------------------------------------
     def to_dict(self) -> dict:

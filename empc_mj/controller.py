@@ -15,11 +15,12 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .controller_base import (ControllerParams, ControllerState, SamplingController, boolean,
                               cycle_info, next_state, one_of, option)
 from .cycle_call import MAX_CYCLE_INDEX, CycleInfo
-from .sampling import SELECTIONS, sample_prior, select
+from .sampling import SELECTIONS, sample_knots, sample_prior, select, shifted_plan
 from .state import ANGLE_MASK
 from .update import empc_update, trajectory_update
 
@@ -52,6 +53,7 @@ class EMPCParams(ControllerParams):
     # From the config's top level only (the closed loop builds the goals to match them):
     objective: str = "terminal"          # "terminal" or "trajectory" (every period's goal)
     indicators: tuple = ()               # o_n per period, () every period
+    knots: int = 1                       # piecewise-constant commands over the horizon
 
     @classmethod
     def config_defaults(cls, config) -> dict:
@@ -61,7 +63,8 @@ class EMPCParams(ControllerParams):
     def from_config(cls, config) -> "EMPCParams":
         params = super().from_config(config)
         return dataclasses.replace(params, objective=config.objective,
-                                   indicators=tuple(config.objective_indicators))
+                                   indicators=tuple(config.objective_indicators),
+                                   knots=config.control_knots)
 
 
 class EMPC(SamplingController):
@@ -71,9 +74,16 @@ class EMPC(SamplingController):
     name = "empc"
     params_type = EMPCParams
 
+    def initial_center(self):
+        """The trim, on every knot: (nu,), or (K, nu) with control knots."""
+        trim = super().initial_center()
+        return trim if self.params.knots == 1 else np.tile(trim, (self.params.knots, 1))
+
     def build_cycle(self, sh):
         p = self.params
         mask = jnp.asarray(ANGLE_MASK)
+        if p.knots > 1:
+            return self._knotted_cycle(sh, mask)
 
         def cycle(state: ControllerState, qpos, qvel, goal, key, phys=None):
             k_prior, k_goal = jax.random.split(key)
@@ -100,5 +110,39 @@ class EMPC(SamplingController):
             post_std = jnp.std(U_post, axis=0, ddof=1)                        # (nu,)
             info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho)
             return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
+
+        return cycle
+
+    def _knotted_cycle(self, sh, mask):
+        """The cycle with K piecewise-constant commands over the horizon (``control_knots``):
+        the update moves the flattened knots (E, K nu) together; the plant gets the selected
+        plan's first knot; the next first guess is centred on that plan shifted by one period
+        (``sampling.shifted_plan``), as MuJoCo MPC and hydrax warm-start their splines."""
+        p, K = self.params, self.params.knots
+        segment = self.spec.periods // K
+        lo, hi = jnp.tile(sh.lo, K), jnp.tile(sh.hi, K)                      # (K nu,)
+
+        def cycle(state: ControllerState, qpos, qvel, goal, key, phys=None):
+            k_prior, k_goal = jax.random.split(key)
+            U = sample_knots(k_prior, state.center, state.sigma, sh.P, p.ensemble, sh.lo,
+                             sh.hi)                                           # (E, K, nu)
+            E, nu = U.shape[0], U.shape[2]
+            Z_all = sh.forecast(qpos, qvel, U, phys)                          # (E, N, 12)
+            goal = jnp.asarray(goal, U.dtype)
+            options = dict(angle_mask=mask, key=k_goal, perturb_goals=p.perturb_goals,
+                           svd_rtol=p.svd_rtol, ctrl_lo=lo, ctrl_hi=hi, method=p.update_method)
+            flat = U.reshape(E, K * nu)                                       # (E, K nu)
+            if p.objective == "trajectory":
+                post = trajectory_update(flat, Z_all, goal.reshape(Z_all.shape[1:]), sh.rho,
+                                         p.indicators or None, **options)
+            else:
+                post = empc_update(flat, Z_all[:, -1], goal, sh.rho, **options)
+            U_post = post.reshape(E, K, nu)
+            plan = select(U_post, p.selection)                                # (K, nu)
+            post_std = jnp.std(U_post[:, 0], axis=0, ddof=1)                  # (nu,)
+            Z_hat = Z_all[:, -1]                                              # (E, 12)
+            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho)
+            sigma = p.spread.next_sigma(state.sigma, post_std, sh.P)
+            return plan[0], ControllerState(shifted_plan(plan, segment), sigma), info
 
         return cycle

@@ -37,7 +37,8 @@ from .update import whitened_gram
 
 
 class ControllerState(NamedTuple):
-    center: jax.Array   # (nu,) mean of the next first-guess ensemble (the applied command)
+    center: jax.Array   # (nu,) mean of the next first-guess ensemble (the applied command);
+    # (K, nu) with control knots (the last plan, shifted by a period)
     sigma: jax.Array    # () prior spread, in units of the vehicle's perturbation basis
     # (NumPy between cycles: jit_cycle carries the state through the host with the command)
 
@@ -192,11 +193,15 @@ class SamplingController:
         estimator's parameter members, goes to ``sh.forecast`` as it is."""
         raise NotImplementedError
 
+    def initial_center(self):
+        """The first cycle's first-guess centre: the hover trim (nu,)."""
+        return self.vehicle.trim
+
     def init(self):
         """The state before the first cycle: a ``ControllerState``, inside an
         ``estimating.EstimatingState`` for an estimating controller."""
         dtype = jnp.result_type(float)     # host arrays: the state travels in the call's vector
-        state = ControllerState(center=np.asarray(self.vehicle.trim, dtype),
+        state = ControllerState(center=np.asarray(self.initial_center(), dtype),
                                 sigma=np.asarray(self.params.spread.sigma0, dtype))
         if self.estimation is None:
             return state

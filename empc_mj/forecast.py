@@ -173,7 +173,9 @@ def put_forecast_model(model: mujoco.MjModel, spec: ForecastSpec, path: str):
 def make_forecast(vehicle: Vehicle, spec: ForecastSpec, parametric: bool = False) -> Callable:
     """Return ``forecast(qpos, qvel, U, phys=None) -> states`` (pure, jit-able).
 
-    qpos (nq,), qvel (nv,): the plant's state now.  U (E, nu): one held command per member.
+    qpos (nq,), qvel (nv,): the plant's state now.  U (E, nu): one held command per member, or
+    (E, K, nu): K piecewise-constant commands, knot k over periods [k, k + 1) N / K (the segment
+    a whole number of kept states: ``RunConfig`` checks it).
     states (E, outputs, 12): the paper's state at the end of each control period (of each step
     when a step spans several periods, ``ForecastSpec``); the last is the horizon's.
 
@@ -205,17 +207,22 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec, parametric: bool = False
         raise UserError(f"unknown forecast integrator {spec.integrator!r} "
                         f"({', '.join(INTEGRATORS)})")
 
-    def member(qpos, qvel, ctrl, phys, loop):   # (nq,), (nv,), (nu,), (11,) or None
+    def member(qpos, qvel, ctrl, phys, loop):   # (nq,), (nv,), (nu,) or (K, nu), (11,) or None
+        knotted = ctrl.ndim == 2                 # K piecewise-constant commands over the horizon
         rest = mjx.make_data(mx) if data_rest is None else data_rest
-        data0 = rest.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+        data0 = rest.replace(qpos=qpos, qvel=qvel, ctrl=ctrl[0] if knotted else ctrl)
         if runge_kutta:
             f = qacc if phys is None else member_qacc(mx, model, vehicle, phys)
+
             # Only (qpos, qvel) evolve: carry them alone, so no other field of mjx.Data rides
             # through the loops (each carried buffer is copied per iteration on a GPU).
-            def substep(_, qv):
-                d = rk_step(f, layout, data0.replace(qpos=qv[0], qvel=qv[1]), dt, loop,
-                            spec.integrator)
-                return d.qpos, d.qvel
+            def substep_from(d0):
+                def substep(_, qv):
+                    d = rk_step(f, layout, d0.replace(qpos=qv[0], qvel=qv[1]), dt, loop,
+                                spec.integrator)
+                    return d.qpos, d.qvel
+                return substep
+            substep = substep_from(data0)
             carry0, unpack = (qpos, qvel), lambda qv: qv          # noqa: E731
         else:                                                # mjx.step also advances time, act...
             substep = lambda _, d: mjx.step(mx, d)               # noqa: E731
@@ -226,7 +233,20 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec, parametric: bool = False
             q, v = unpack(carry)
             return carry, free_joint_to_state(q[qa:qa + 7], v[va:va + 6])
 
-        _, states = jax.lax.scan(period, carry0, None, length=spec.outputs, unroll=spec.unroll)
+        def knotted_period(carry, u):            # u (nu,): the command over this kept state
+            step = substep_from(data0.replace(ctrl=u)) if runge_kutta else substep
+            carry = carry if runge_kutta else carry.replace(ctrl=u)
+            carry = jax.lax.fori_loop(0, substeps, step, carry, unroll=spec.unroll > 1)
+            q, v = unpack(carry)
+            return carry, free_joint_to_state(q[qa:qa + 7], v[va:va + 6])
+
+        if not knotted:
+            _, states = jax.lax.scan(period, carry0, None, length=spec.outputs,
+                                     unroll=spec.unroll)
+        else:     # knot k holds over periods [k, k + 1) * N / K (a kept state within one knot)
+            knot = (np.arange(spec.outputs) * spec.periods_per_step) // (spec.periods
+                                                                         // ctrl.shape[0])
+            _, states = jax.lax.scan(knotted_period, carry0, ctrl[knot], unroll=spec.unroll)
         return states                                        # (outputs, 12)
 
     def members(qpos, qvel, U, loop):       # (E', nu) or ((E', nu), (E', 11)) -> (E', outputs, 12)
@@ -259,7 +279,7 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec, parametric: bool = False
         # padded with copies of member 0 to equal shares; members are independent.
         pad = -E % mesh.size
         batch = jax.tree.map(lambda a: jnp.concatenate(
-            [a, jnp.broadcast_to(a[:1], (pad, a.shape[1]))]) if pad else a, batch)
+            [a, jnp.broadcast_to(a[:1], (pad, *a.shape[1:]))]) if pad else a, batch)
         # (check_vma=False: the initial state is the same on every device, the members'
         # states differ; nothing inside communicates, so there is nothing to check.)
         split = jax.shard_map(lambda q, v, b: members(q, v, b, loop), mesh=mesh,

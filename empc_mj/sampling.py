@@ -57,6 +57,23 @@ def sample_prior(key, center, sigma, P, E, ctrl_lo, ctrl_hi):
     return jnp.clip(center + sigma * eps @ P.T, ctrl_lo, ctrl_hi)
 
 
+def sample_knots(key, center, sigma, P, E, ctrl_lo, ctrl_hi):
+    """``sample_prior`` for K piecewise-constant commands: center (K, nu), each member perturbing
+    every knot independently, U_0 = center + sigma * eps P^T, eps ~ N(0, I) (E, K, k): (E, K, nu).
+    """
+    eps = jax.random.normal(key, (E, *center.shape[:-1], P.shape[1]), center.dtype)  # (E, K, k)
+    return jnp.clip(center + sigma * eps @ P.T, ctrl_lo, ctrl_hi)
+
+
+def shifted_plan(plan, segment: int):
+    """The warm start of the next cycle's knots (K, nu): the plan one control period later,
+    averaged over each new knot's segment of ``segment`` periods (its piecewise-constant L2
+    projection), the last knot held: knot j becomes ((segment - 1) plan_j + plan_{j+1}) /
+    segment, i.e. plan_{j+1} when every knot is one period long."""
+    later = jnp.concatenate([plan[1:], plan[-1:]])                  # (K, nu)
+    return ((segment - 1) * plan + later) / segment
+
+
 def select(U_post, how: str):
     """The command the plant gets from the posterior ensemble (E, nu) -> (nu,)."""
     if how == "median":

@@ -75,13 +75,17 @@ def hexa_rotor_out() -> RunConfig:
 # --- trajectory tracking (references.py): every period of the horizon against the reference ----
 
 def _tracking(name, trajectory, duration) -> RunConfig:
-    return RunConfig(scenario=name, duration=duration, control_period=0.25, horizon_steps=4,
-                     ensemble=100, trajectory=trajectory, objective="trajectory")
+    """Climb's period and ensemble; a 2 s horizon (8 periods) of 8 piecewise-constant commands,
+    every period against the reference (docs/tracking.md: 3.4 mm RMS on the circle, where the
+    held command over climb's 1 s horizon gave 12.6 cm)."""
+    return RunConfig(scenario=name, duration=duration, control_period=0.25, horizon_steps=8,
+                     ensemble=100, trajectory=trajectory, objective="trajectory",
+                     control_knots=8)
 
 
 def figure8() -> RunConfig:
     """Track a figure-eight 2 m wide and 1 m deep at 1 m height, once every 12 s (up to
-    0.74 m/s), yaw fixed, for two laps; objective trajectory, as climb's horizon."""
+    0.74 m/s), yaw fixed, for two laps."""
     return _tracking("figure8", {"shape": "figure8", "size": 1.0, "period": 12.0}, 24.0)
 
 

@@ -110,8 +110,9 @@ def trajectory_update(U, Z_hat, goals, rho, indicators=None, *, angle_mask=None,
 
         u+_e = u_e + C_uz^s (C_zz_hat^s + C_zz^s)^{-1} (z^s - z_hat^s_e),
 
-    one square-root solve of S^s = diag(1/rho^s) Z~^s / sqrt(E-1) (E, O |o|). For a linear map
-    u -> z_n and exact (square-root) per-period updates that carry each later period's forecast
+    one solve on S^s = diag(1/rho^s) Z~^s / sqrt(E-1) (E, O |o|), in the Gram form (the SVD's
+    gain identically, ``empc_update``'s ``method="gram"``; ``svd_rtol`` from its spectrum).
+    For a linear map u -> z_n and exact (square-root) per-period updates that carry each later period's forecast
     through the earlier updates (Z_m <- Z_m M_n, the smoother's sequential form), the product
     and the stack are the same posterior, independent observations being assimilable in any
     grouping; the stack needs no (E, E) message and no order. With the single indicator
@@ -136,6 +137,10 @@ def trajectory_update(U, Z_hat, goals, rho, indicators=None, *, angle_mask=None,
     if len(keep) < N:
         Z_hat, goals = Z_hat[:, keep], goals[keep]
     stack = lambda a: None if a is None else jnp.tile(jnp.asarray(a), len(keep))  # noqa: E731
+    if options.get("method", "svd") == "svd":
+        # XLA's CPU SVD of a (100, 48) stack took 30-70 ms against 1.3 ms for the eigensolver
+        # of its 48 x 48 Gram matrix (2 loaded cores): the same gain from the Gram form.
+        options = {**options, "method": "gram"}
     return empc_update(U, Z_hat.reshape(E, len(keep) * O), goals.reshape(len(keep) * O),
                        stack(rho), angle_mask=stack(angle_mask), **options)   # (E, nu)
 

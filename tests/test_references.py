@@ -123,9 +123,11 @@ def test_bad_tracking_settings_are_one_line():
          "scenario with a fixed goal"),
         (lambda: f8.replace(initial_state=(1.0,) + (0.0,) * 11), "leave initial_state"),
         (lambda: f8.replace(objective="path"), "objective must be one of"),
-        (lambda: f8.replace(objective_indicators=(1, 0)), "objective_indicators must be 4"),
+        (lambda: f8.replace(objective_indicators=(1, 0)), "objective_indicators must be 8"),
         (lambda: f8.replace(objective_indicators=(0, 0, 0, 0)), "not all 0"),
         (lambda: f8.replace(forecast_max_dt=1.0), "needs a state every period"),
+        (lambda: f8.replace(control_knots=3), "control_knots must be"),
+        (lambda: f8.replace(control_knots=0), "control_knots must be"),
     ]
     for make, why in cases:
         with pytest.raises(UserError, match=why) as exc:

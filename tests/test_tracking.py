@@ -88,13 +88,17 @@ def circle_run(tmp_path_factory):
 
 
 def test_circle_is_tracked(circle_run):
+    """The ``circle`` scenario (2 s horizon, 8 knots, every period against the reference),
+    12 s. Measured, seeds 0, 1, 2: RMS 4.83 / 5.06 / 5.33 mm and max 14.1 / 14.6 / 15.4 mm from
+    the end of the first lap (the tail of the catching up from rest: the error falls tenfold
+    every ~2.5 s), 0.41 / 0.46 / 0.51 mm over the last 2 s. The held command over climb's 1 s
+    horizon gave 172 mm (docs/tracking.md). Bounds ~15 % above the seeds: a regression of the
+    update, the knots or the goals fails them by far; round-off moves a run as a seed does."""
     traj, m = circle_run
-    # Measured, 12 s, E = 100, the held command: RMS 0.1724 / 0.1722 / 0.1720 m and max 0.2797
-    # / 0.2793 / 0.2792 m from the end of the first lap (seeds 0, 1, 2); the lag the run starts
-    # with (at rest on a 1 m/s reference) decays over ~4 s. The bounds sit ~5 % above: a
-    # regression in the update or the goals fails them, another machine's round-off does not.
     assert m["tracking_from_s"] == 6.0
-    assert m["tracking_rms_m"] < 0.18 and m["tracking_max_m"] < 0.295
+    assert m["tracking_rms_m"] < 0.006 and m["tracking_max_m"] < 0.018
+    err = np.linalg.norm(traj["state"][:, :3] - traj["goal"][:, :3], axis=1)
+    assert err[-8:].max() < 0.0006
     assert m["status"] == "ok" and m["mujoco_warnings"] == 0
     # the rows' goal is the reference at each cycle: on the circle of radius 1 m about (0, 0, 1)
     g = traj["goal"]
