@@ -18,9 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .controller_base import (ControllerParams, ControllerState, SamplingController, boolean,
-                              cycle_info, next_state, one_of, option)
+                              cycle_info, next_state, one_of, option, positive_number)
 from .cycle_call import MAX_CYCLE_INDEX, CycleInfo
-from .sampling import SELECTIONS, sample_knots, sample_prior, select, shifted_plan
+from .errors import UserError
+from .sampling import (SELECTIONS, min_time_member, sample_knots, sample_prior, select,
+                       shifted_plan)
 from .state import ANGLE_MASK
 from .update import empc_update, trajectory_update
 
@@ -43,7 +45,10 @@ class EMPCParams(ControllerParams):
 
     selection: str = option("median", one_of(*SELECTIONS),
                             "the command from U+: the median (the paper's, robust to "
-                            "outliers) or the mean")
+                            "outliers), the mean, or min_time (the member whose forecast "
+                            "reaches the goal first; the median while none does)")
+    reach_mae: float = option(0.01, positive_number,
+                              "min_time: the goal tolerance, a 12-variable MAE")
     perturb_goals: bool = option(False, boolean, "perturbed goals z_e ~ N(z, C_zz)")
     svd_rtol: float = option(0.0, _rtol, "truncate singular values below rtol * max")
     update_method: str = option("svd", one_of(*UPDATE_METHODS),
@@ -57,11 +62,15 @@ class EMPCParams(ControllerParams):
 
     @classmethod
     def config_defaults(cls, config) -> dict:
-        return {name: getattr(config, name) for name in cls.options()}
+        return {name: getattr(config, name) for name in cls.options() if hasattr(config, name)}
 
     @classmethod
     def from_config(cls, config) -> "EMPCParams":
         params = super().from_config(config)
+        if params.selection == "min_time" and (config.trajectory is not None
+                                               or config.objective != "terminal"):
+            raise UserError("invalid configuration: selection min_time needs a goal to reach: "
+                            "a terminal objective without a trajectory")
         return dataclasses.replace(params, objective=config.objective,
                                    indicators=tuple(config.objective_indicators),
                                    knots=config.control_knots)
@@ -99,6 +108,11 @@ class EMPC(SamplingController):
                 U_post = trajectory_update(U, Z_all, goals, sh.rho, p.indicators or None,
                                            **options)
                 Z_hat = Z_all[:, -1, :]                                       # (E, 12)
+            elif p.selection == "min_time":      # the whole forecast, for the selection
+                Z_all = sh.forecast(qpos, qvel, U, phys)                      # (E, N, 12)
+                Z_hat = Z_all[:, -1, :]                                       # (E, 12)
+                goal = jnp.asarray(goal, U.dtype)
+                U_post = empc_update(U, Z_hat, goal, sh.rho, **options)
             else:
                 # forecast: every member's command held over the horizon
                 Z_hat = sh.forecast(qpos, qvel, U, phys)[:, -1, :]            # (E, 12)
@@ -106,12 +120,20 @@ class EMPC(SamplingController):
                 # update: the ensemble Kalman analysis toward the goal
                 U_post = empc_update(U, Z_hat, goal, sh.rho, **options)
             # select: the plant's command from the posterior ensemble
-            ctrl = select(U_post, p.selection)                                # (nu,)
+            if p.selection == "min_time":
+                ctrl = self._min_time(U, U_post, Z_all, goal, mask)          # (nu,)
+            else:
+                ctrl = select(U_post, p.selection)                            # (nu,)
             post_std = jnp.std(U_post, axis=0, ddof=1)                        # (nu,)
             info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho)
             return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
 
         return cycle
+
+    def _min_time(self, U, U_post, Z_all, goal, mask):
+        """The min_time member's controls (m,), the median while no member reaches the goal."""
+        best = min_time_member(U, U_post, Z_all, goal, self.params.reach_mae, mask)
+        return jnp.where(best >= 0, U_post[jnp.maximum(best, 0)], select(U_post, "median"))
 
     def _knotted_cycle(self, sh, mask):
         """The cycle with K piecewise-constant commands over the horizon (``control_knots``):
@@ -138,7 +160,10 @@ class EMPC(SamplingController):
             else:
                 post = empc_update(flat, Z_all[:, -1], goal, sh.rho, **options)
             U_post = post.reshape(E, K, nu)
-            plan = select(U_post, p.selection)                                # (K, nu)
+            if p.selection == "min_time":
+                plan = self._min_time(flat, post, Z_all, goal, mask).reshape(K, nu)
+            else:
+                plan = select(U_post, p.selection)                            # (K, nu)
             post_std = jnp.std(U_post[:, 0], axis=0, ddof=1)                  # (nu,)
             Z_hat = Z_all[:, -1]                                              # (E, 12)
             info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho)

@@ -74,6 +74,34 @@ def shifted_plan(plan, segment: int):
     return ((segment - 1) * plan + later) / segment
 
 
+def min_time_member(U, U_post, Z_all, goal, reach_mae, angle_mask):
+    """The paper's minimum-time selection ("Control Selection": keep the whole forecast, pick
+    the member whose state performs best earliest): the index of the posterior member whose
+    forecast first comes within ``reach_mae`` of the goal (the 12-variable mean absolute error,
+    angles wrapped), ties broken by the MAE at the horizon; -1 when none reaches it.
+
+    The posterior members' forecasts are not run: they come from the prior's through the
+    ensemble's own linear model, the paper's forward Gaussian process G = C_zu C_uu^{-1}:
+    Z+_e = Z_e + G (u+_e - u_e).
+
+    U, U_post: (E, m) prior and posterior controls; Z_all: (E, N, 12) the prior's forecast;
+    goal: (12,); angle_mask: (12,) bool. Returns () int32.
+    """
+    E, N, O = Z_all.shape
+    A = U - U.mean(axis=0)                                          # (E, m)
+    Zf = Z_all.reshape(E, N * O)
+    G_T = jnp.linalg.solve(A.T @ A, A.T @ (Zf - Zf.mean(axis=0)))  # (m, N O) = G^T
+    Z_post = (Zf + (U_post - U) @ G_T).reshape(E, N, O)             # (E, N, 12)
+    d = goal - Z_post
+    d = jnp.where(angle_mask, jnp.pi - jnp.mod(jnp.pi - d, 2 * jnp.pi), d)
+    mae = jnp.mean(jnp.abs(d), axis=-1)                             # (E, N)
+    reached = mae < reach_mae
+    first = jnp.where(reached.any(axis=1), jnp.argmax(reached, axis=1), N)   # (E,)
+    score = first + mae[:, -1] / (1.0 + mae[:, -1])                 # earliest, then closest
+    best = jnp.argmin(score)
+    return jnp.where(first[best] < N, best, -1).astype(jnp.int32)
+
+
 def select(U_post, how: str):
     """The command the plant gets from the posterior ensemble (E, nu) -> (nu,)."""
     if how == "median":
@@ -83,4 +111,4 @@ def select(U_post, how: str):
     raise ValueError(f"unknown selection {how!r}")
 
 
-SELECTIONS = ("median", "mean")
+SELECTIONS = ("median", "mean", "min_time")   # min_time: EMPC's, ``min_time_member``
