@@ -125,7 +125,10 @@ class EMPC(SamplingController):
             else:
                 ctrl = select(U_post, p.selection)                            # (nu,)
             post_std = jnp.std(U_post, axis=0, ddof=1)                        # (nu,)
-            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho)
+            if p.objective == "trajectory" or p.selection == "min_time":   # Z_all is kept
+                info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, tracks=Z_all)
+            else:
+                info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho)
             return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
 
         return cycle
@@ -166,7 +169,7 @@ class EMPC(SamplingController):
                 plan = select(U_post, p.selection)                            # (K, nu)
             post_std = jnp.std(U_post[:, 0], axis=0, ddof=1)                  # (nu,)
             Z_hat = Z_all[:, -1]                                              # (E, 12)
-            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho)
+            info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho, tracks=Z_all)
             sigma = p.spread.next_sigma(state.sigma, post_std, sh.P)
             return plan[0], ControllerState(shifted_plan(plan, segment), sigma), info
 

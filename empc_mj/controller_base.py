@@ -223,10 +223,13 @@ def next_state(spread: SpreadRule, state: ControllerState, ctrl, post_std, P) ->
     return ControllerState(center=ctrl, sigma=spread.next_sigma(state.sigma, post_std, P))
 
 
-def cycle_info(post_std, sigma, Z_hat, Z_prior, rho) -> CycleInfo:
+def cycle_info(post_std, sigma, Z_hat, Z_prior, rho, tracks=None) -> CycleInfo:
     """``CycleInfo`` of a cycle: forecast positions/mean over the rollouts ``Z_hat`` (E, 12),
     the gain-health Gram matrix from the prior-drawn ensemble ``Z_prior`` (``weakest_singular``
-    solves it on the host when read)."""
-    return CycleInfo(posterior_std=post_std, prior_sigma=sigma, forecast_pos=Z_hat[:, POS],
+    solves it on the host when read). ``tracks`` (E, N, 12), the whole forecast where a cycle
+    keeps it anyway: its positions (E, N, 3) in place of the horizon's (the recording draws
+    them as the members' predicted tracks; the default cycle keeps its program as it was)."""
+    return CycleInfo(posterior_std=post_std, prior_sigma=sigma,
+                     forecast_pos=Z_hat[:, POS] if tracks is None else tracks[..., POS],
                      forecast_mean=Z_hat.mean(axis=0),
                      spread_gram=whitened_gram(Z_prior, rho, jnp.asarray(ANGLE_MASK)))

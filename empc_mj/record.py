@@ -9,6 +9,10 @@ All temporal data sits on the single timeline ``sim_time`` (a duration, s). Enti
     /world/goal/waypoints            static: all waypoint positions (only with > 1 waypoint)
     /world/goal/legs                 static: straight legs between consecutive waypoints (ditto)
     /world/ensemble/forecast         members' horizon positions, every ``record_every``-th cycle
+    /world/ensemble/tracks           members' predicted tracks over the horizon (ditto), where
+                                     the cycle keeps the whole forecast (objective trajectory,
+                                     control knots, min_time)
+    /world/reference                 static: the reference path (with a ``trajectory``)
     /plots/ctrl/<actuator>           applied command (Scalars)
     /plots/ctrl/<actuator>/trim      the hover trim of that actuator, as a reference line
     /plots/ctrl_spread/<actuator>    posterior ensemble spread of that actuator
@@ -33,7 +37,8 @@ With an estimator (``estimator="enkf"``), also:
     /plots/params/<name>/{mean,plus_2sd,minus_2sd}   each parameter with its +-2 sigma band
     /plots/nis                       the normalised innovation squared of each analysis
 
-A default blueprint (3D world beside the time series) is written into the same file.
+A default blueprint (3D world beside the time series) is written into the same file; its 3-D
+eye frames the flight volume (``view.py``).
 
 The cycles are buffered and sent as columns (``rr.send_columns``, one chunk per entity) at most
 ``SEND_EVERY_S`` of wall time apart, then flushed to the file: one log call per value and cycle
@@ -55,6 +60,7 @@ from .estimation_settings import EstimationSettings
 from .model import Vehicle
 from .state import EULER, POS, STATE_NAMES, STATE_UNITS, euler_to_quat
 from .update import weakest_singular
+from .view import eye_framing, flight_volume, reference_path
 from .world_settings import WorldSettings
 
 APPLICATION_ID = "empc-mj"
@@ -94,8 +100,9 @@ def rotor_positions(vehicle: Vehicle) -> np.ndarray:
     return (data.site_xpos[sites] - data.xpos[b]) @ rot   # world offset -> body frame
 
 
-def default_blueprint() -> rrb.Blueprint:
-    """3D world on the left; control, spread, gain health and error, and a grid of states."""
+def default_blueprint(eye=None) -> rrb.Blueprint:
+    """3D world on the left; control, spread, gain health and error, and a grid of states.
+    ``eye``: (position, look target) of the 3-D view (``view.eye_framing``), z up."""
     states = [rrb.TimeSeriesView(origin=f"/plots/state/{n}", name=f"{n} [{u}]")
               for n, u in zip(STATE_NAMES, STATE_UNITS)]
     control = rrb.Vertical(
@@ -107,7 +114,10 @@ def default_blueprint() -> rrb.Blueprint:
         rrb.TextLogView(origin="/events", name="events"),
         name="control")
     return rrb.Blueprint(
-        rrb.Horizontal(rrb.Spatial3DView(origin="/world", name="world"),
+        rrb.Horizontal(rrb.Spatial3DView(origin="/world", name="world", eye_controls=None
+                                         if eye is None else rrb.EyeControls3D(
+                                             position=eye[0], look_target=eye[1],
+                                             eye_up=(0.0, 0.0, 1.0))),
                        rrb.Tabs(control, rrb.Grid(*states, grid_columns=3, name="state")),
                        column_shares=[3, 2]),
         collapse_panels=True)
@@ -151,7 +161,8 @@ class Recorder:
                                          recording_id=recording_id, batcher_config=BATCHING)
         self.stream.set_log_time_enabled(False)
         self.stream.set_log_tick_enabled(False)
-        self.stream.save(self.path, default_blueprint=default_blueprint())
+        self.stream.save(self.path, default_blueprint=default_blueprint(
+            eye_framing(*flight_volume(config))))
         self.stream.send_recording_name(f"{config.scenario} ({vehicle.name}, seed {config.seed})")
         self.skipped = 0          # values not logged because they were not finite
         self._track: list[np.ndarray] = []
@@ -193,12 +204,16 @@ class Recorder:
                                                  radii=0.01, colors=_GREY), static=True)
         self._log("/world/quad/rotors", rr.Points3D(rotors, radii=0.04, colors=_RED,
                                                     labels=list(v.actuator_names)), static=True)
-        waypoints = np.asarray(cfg.waypoints, dtype=float)[:, POS]
+        waypoints = np.asarray(cfg.waypoints, dtype=float).reshape(-1, 12)[:, POS]
         if len(waypoints) > 1:
             self._log("/world/goal/waypoints", rr.Points3D(waypoints, radii=0.03, colors=_GREY),
                       static=True)
             loop = np.vstack([waypoints, waypoints[:1]]) if len(waypoints) > 2 else waypoints
             self._log("/world/goal/legs", rr.LineStrips3D([loop], radii=0.005, colors=_GREY),
+                      static=True)
+        path = reference_path(cfg)
+        if path is not None:
+            self._log("/world/reference", rr.LineStrips3D([path], radii=0.005, colors=_RED),
                       static=True)
         self._log("/world/track", rr.LineStrips3D.from_fields(radii=0.008, colors=_BLUE), static=True)
         for name in v.actuator_names:
@@ -222,6 +237,8 @@ class Recorder:
         self._log("/world/goal", rr.Points3D.from_fields(radii=0.04, colors=_GREEN), static=True)
         self._log("/world/ensemble/forecast", rr.Points3D.from_fields(radii=0.01, colors=_ORANGE),
                   static=True)
+        self._log("/world/ensemble/tracks", rr.LineStrips3D.from_fields(
+            radii=0.002, colors=(*_ORANGE, 90)), static=True)
         if self.world:
             for name in STATE_NAMES:
                 self._log(f"/plots/state/{name}/measured",
@@ -284,11 +301,7 @@ class Recorder:
         else:
             self.skipped += 1
         if k % self.config.record_every == 0:
-            members = np.asarray(info.forecast_pos, dtype=float).reshape(-1, 3)
-            finite = np.all(np.isfinite(members), axis=1)
-            self.skipped += int((~finite).sum())
-            self._row("/world/ensemble/forecast", t, rr.Points3D, instances=True,
-                      positions=members[finite])
+            self._log_forecast(t, pos, np.asarray(info.forecast_pos, dtype=float))
 
         post_std = np.asarray(info.posterior_std, dtype=float)
         for i, (command, trim, spread) in enumerate(self._ctrl_paths):
@@ -308,6 +321,21 @@ class Recorder:
             self._log_estimate(t, info.estimate)
         if self._clock() - self._last_send >= self.send_every_s:
             self.flush()
+
+    def _log_forecast(self, t, pos, forecast) -> None:
+        """The members' positions at the horizon (E, 3) or, where the cycle kept them, at the
+        end of every period (E, N, 3): then also each member's predicted track from ``pos``."""
+        tracks = forecast if forecast.ndim == 3 else None
+        members = forecast[:, -1] if tracks is not None else forecast.reshape(-1, 3)
+        finite = np.all(np.isfinite(members), axis=1)
+        self.skipped += int((~finite).sum())
+        self._row("/world/ensemble/forecast", t, rr.Points3D, instances=True,
+                  positions=members[finite])
+        if tracks is not None:
+            whole = np.all(np.isfinite(tracks), axis=(1, 2)) & np.all(np.isfinite(pos))
+            strips = np.concatenate([np.broadcast_to(pos, (len(tracks), 1, 3)), tracks], 1)
+            self._row("/world/ensemble/tracks", t, rr.LineStrips3D, instances=True,
+                      strips=strips[whole])                           # (E', N + 1, 3)
 
     def _log_world(self, t, state, sensed) -> None:
         measured = np.asarray(sensed.measured, dtype=float)

@@ -223,3 +223,53 @@ def test_waypoints_static_and_closed_recorder(tmp_path):
     assert len(forecast_rows["sim_time"]) == 2                # k = 0 and 3
     assert all(len(p) == E - 1 for p in forecast_rows["Points3D:positions"])
     assert rec.skipped == 2
+
+
+def test_trajectory_recording_has_the_reference_and_the_predicted_tracks(tmp_path):
+    """A cycle that keeps the whole forecast (E, N, 3) is drawn as each member's track from the
+    vehicle over the horizon, beside the end points; the reference path is static."""
+    cfg = default_config("figure8").replace(duration=2.0, record_every=2)
+    vehicle = analyse(cfg.model)
+    E, N = 5, cfg.horizon_steps
+    path = tmp_path / "tracks.rrd"
+    with Recorder(path, vehicle, cfg) as rec:
+        for k in range(4):
+            tracks = np.cumsum(np.full((E, N, 3), 0.01), axis=1) + [0.0, 0.0, 1.0]
+            tracks[1, -1] = np.nan                    # a member that blew up is left out
+            info = CycleInfo(posterior_std=np.full(vehicle.nu, 0.01), prior_sigma=np.array(0.01),
+                             forecast_pos=tracks, forecast_mean=np.zeros(12),
+                             spread_gram=9.0 * np.eye(12), directions=4)
+            state = np.zeros(12)
+            state[2] = 1.0
+            rec.on_cycle(k, 0.25 * k, state, vehicle.trim.copy(), state, info, None)
+    _, entities = read_rrd(path)
+    assert "LineStrips3D:strips" in entities["/world/reference"]["static"]
+    rows = entities["/world/ensemble/tracks"]["rows"]
+    assert len(rows["sim_time"]) == 2                         # k = 0 and 2
+    for strips in rows["LineStrips3D:strips"]:
+        assert len(strips) == E - 1 and all(len(s) == N + 1 for s in strips)
+        np.testing.assert_allclose(strips[0][0], [0, 0, 1])   # from the vehicle
+    ends = entities["/world/ensemble/forecast"]["rows"]["Points3D:positions"]
+    assert all(len(p) == E - 1 for p in ends)
+
+
+@pytest.mark.parametrize("scenario", ["waypoints", "climb", "figure8", "helix"])
+def test_the_3d_view_frames_the_flight_volume(scenario):
+    """Every point the run is planned to visit lies inside the view cone of the blueprint's
+    eye (rerun's ~55 degree vertical field of view, the narrower one at 1600 x 1000)."""
+    from empc_mj.view import FOV_Y_RAD, eye_framing, flight_volume, reference_path
+    cfg = default_config(scenario)
+    lo, hi = flight_volume(cfg)
+    planned = [np.asarray(cfg.initial_state)[None, :3]] if cfg.trajectory is None else []
+    if cfg.waypoints:
+        planned.append(np.asarray(cfg.waypoints)[:, :3])
+    if cfg.trajectory is not None:
+        planned.append(reference_path(cfg))
+    pts = np.vstack(planned)
+    assert np.all(pts >= lo - 1e-12) and np.all(pts <= hi + 1e-12)
+    eye, target = eye_framing(lo, hi)
+    corners = np.array([[a[0], b[1], c[2]] for a in (lo, hi) for b in (lo, hi) for c in (lo, hi)])
+    to_target = (target - eye) / np.linalg.norm(target - eye)
+    to_corner = (corners - eye) / np.linalg.norm(corners - eye, axis=1, keepdims=True)
+    assert np.all(np.arccos(np.clip(to_corner @ to_target, -1, 1)) < FOV_Y_RAD / 2)
+    assert eye[2] > hi[2]                                     # from above the flight
