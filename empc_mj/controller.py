@@ -24,7 +24,7 @@ from .errors import UserError
 from .sampling import (SELECTIONS, min_time_member, sample_knots, sample_prior, select,
                        shifted_plan)
 from .state import ANGLE_MASK
-from .update import empc_update, trajectory_update
+from .update import empc_update, trajectory_product_update, trajectory_update
 
 __all__ = ["EMPC", "EMPCParams", "CycleInfo", "MAX_CYCLE_INDEX"]
 
@@ -49,6 +49,9 @@ class EMPCParams(ControllerParams):
                             "reaches the goal first; the median while none does)")
     reach_mae: float = option(0.01, positive_number,
                               "min_time: the goal tolerance, a 12-variable MAE")
+    trajectory_form: str = option("stack", one_of("stack", "product"),
+                                  "objective trajectory: the stacked update, or the paper's "
+                                  "product of per-period updates taken in order")
     perturb_goals: bool = option(False, boolean, "perturbed goals z_e ~ N(z, C_zz)")
     svd_rtol: float = option(0.0, _rtol, "truncate singular values below rtol * max")
     update_method: str = option("svd", one_of(*UPDATE_METHODS),
@@ -105,8 +108,7 @@ class EMPC(SamplingController):
             if p.objective == "trajectory":       # every period against the reference
                 Z_all = sh.forecast(qpos, qvel, U, phys)                      # (E, N, 12)
                 goals = jnp.asarray(goal, U.dtype).reshape(Z_all.shape[1:])   # (N, 12)
-                U_post = trajectory_update(U, Z_all, goals, sh.rho, p.indicators or None,
-                                           **options)
+                U_post = self._trajectory_update(U, Z_all, goals, sh.rho, options)
                 Z_hat = Z_all[:, -1, :]                                       # (E, 12)
             elif p.selection == "min_time":      # the whole forecast, for the selection
                 Z_all = sh.forecast(qpos, qvel, U, phys)                      # (E, N, 12)
@@ -133,6 +135,12 @@ class EMPC(SamplingController):
 
         return cycle
 
+    def _trajectory_update(self, U, Z_all, goals, rho, options):
+        """The trajectory objective's update in the chosen form (``trajectory_form``)."""
+        update = (trajectory_product_update if self.params.trajectory_form == "product"
+                  else trajectory_update)
+        return update(U, Z_all, goals, rho, self.params.indicators or None, **options)
+
     def _min_time(self, U, U_post, Z_all, goal, mask):
         """The min_time member's controls (m,), the median while no member reaches the goal."""
         best = min_time_member(U, U_post, Z_all, goal, self.params.reach_mae, mask)
@@ -158,8 +166,8 @@ class EMPC(SamplingController):
                            svd_rtol=p.svd_rtol, ctrl_lo=lo, ctrl_hi=hi, method=p.update_method)
             flat = U.reshape(E, K * nu)                                       # (E, K nu)
             if p.objective == "trajectory":
-                post = trajectory_update(flat, Z_all, goal.reshape(Z_all.shape[1:]), sh.rho,
-                                         p.indicators or None, **options)
+                post = self._trajectory_update(flat, Z_all, goal.reshape(Z_all.shape[1:]),
+                                               sh.rho, options)
             else:
                 post = empc_update(flat, Z_all[:, -1], goal, sh.rho, **options)
             U_post = post.reshape(E, K, nu)

@@ -14,7 +14,8 @@ Rz(psi)^T,
 
     w_dot = Rz(psi)^T j + psi_dot [w2, -w1, 0],
     theta_dot = (w3 w1_dot - w1 w3_dot) / (w1^2 + w3^2),
-    phi_dot = (w2 r_dot - r w2_dot) / |w|^2,   r = sqrt(w1^2 + w3^2), r_dot = (w1 w1_dot + w3 w3_dot) / r.
+    phi_dot = (w2 r_dot - r w2_dot) / |w|^2,
+    r = sqrt(w1^2 + w3^2),   r_dot = (w1 w1_dot + w3 w3_dot) / r.
 
 A tangent yaw is psi = atan2(vy, vx), psi_dot = (vx ay - vy ax) / (vx^2 + vy^2). The goal is
 then [p, phi, theta, psi, v, phi_dot, theta_dot, psi_dot] (Euler-angle rates, as the state).
@@ -23,7 +24,8 @@ Shapes (``trajectory`` in the config), omega = 2 pi / period:
 
 * ``circle``: p = c + size [cos wt, sin wt, 0];
 * ``helix``: the circle, climbing ``pitch`` m per turn (default size / 4);
-* ``figure8``: p = c + size [sin wt, sin(2 wt) / 2, 0] (a lemniscate of Gerono, size wide each side);
+* ``figure8``: p = c + size [sin wt, sin(2 wt) / 2, 0] (a lemniscate of Gerono, ``size`` wide
+  on each side of the centre);
 * ``spline``: a closed (periodic) C2 cubic through ``points`` (absolute positions), one segment
   per point, equal times; its jerk is constant per segment, so the rates step at the points.
 """

@@ -37,12 +37,8 @@ def draw_figures(traj, config: RunConfig, vehicle, out_dir: Path, note: str = ""
         traj = SimpleNamespace(**traj)
     title = f"{config.scenario} — {vehicle.name}" + (f" [{note}]" if note else "")
     estimation = EstimationSettings.from_config(config)
-    reference = None
-    if config.trajectory is not None:     # the reference path, finer than the cycles
-        from .references import Reference
-        t_end = float(np.max(traj.t, initial=0.0)) + config.control_period
-        reference = Reference.from_dict(config.trajectory).goals(
-            np.linspace(0.0, t_end, max(2, int(t_end / 0.02))))[:, :3]      # (T, 3)
+    from .view import reference_path      # finer than the cycles: (T, 3), or None
+    reference = reference_path(config, float(np.max(traj.t, initial=0.0)) + config.control_period)
     return make_figures(traj, out_dir, title=title, reference=reference,
                         trim=vehicle.trim, actuator_names=vehicle.actuator_names,
                         waypoints=np.asarray(config.waypoints) if len(config.waypoints) > 1

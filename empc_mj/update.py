@@ -112,11 +112,12 @@ def trajectory_update(U, Z_hat, goals, rho, indicators=None, *, angle_mask=None,
 
     one solve on S^s = diag(1/rho^s) Z~^s / sqrt(E-1) (E, O |o|), in the Gram form (the SVD's
     gain identically, ``empc_update``'s ``method="gram"``; ``svd_rtol`` from its spectrum).
-    For a linear map u -> z_n and exact (square-root) per-period updates that carry each later period's forecast
-    through the earlier updates (Z_m <- Z_m M_n, the smoother's sequential form), the product
-    and the stack are the same posterior, independent observations being assimilable in any
-    grouping; the stack needs no (E, E) message and no order. With the single indicator
-    o = (0, ..., 0, 1) it is ``empc_update`` on the terminal state, bit for bit.
+    For a linear map u -> z_n and exact (square-root) per-period updates that carry each later
+    period's forecast through the earlier updates (Z_m <- Z_m M_n, the smoother's sequential
+    form), the product and the stack are the same posterior, independent observations being
+    assimilable in any grouping; the stack needs no (E, E) message and no order. With the
+    single indicator o = (0, ..., 0, 1) it is ``empc_update`` on the terminal state, bit for
+    bit.
 
     Args:
       U: (E, nu) prior control ensemble (with control knots, the knots flattened: (E, K nu)).
@@ -143,6 +144,39 @@ def trajectory_update(U, Z_hat, goals, rho, indicators=None, *, angle_mask=None,
         options = {**options, "method": "gram"}
     return empc_update(U, Z_hat.reshape(E, len(keep) * O), goals.reshape(len(keep) * O),
                        stack(rho), angle_mask=stack(angle_mask), **options)   # (E, nu)
+
+
+def trajectory_product_update(U, Z_hat, goals, rho, indicators=None, *, angle_mask=None,
+                              key=None, ctrl_lo=None, ctrl_hi=None, **options):
+    r"""The paper's product form of the trajectory update, U^traj = U prod_n M_n^sel (pure).
+
+    The periods are taken in order; period n's update M_n (``empc_update`` toward z_n) moves the
+    controls and every period's forecast alike, the later periods' forecasts being carried
+    through the earlier updates as a smoother carries its states:
+
+        X = [U, Z_1, ..., Z_N] (E, nu + N O),
+        X <- X + D_n (S_n^T S_n + I)^{-1} S_n^T X~ / sqrt(E-1)
+
+    for each n with o_n = 1, with S_n, D_n the whitened anomalies and innovations of the current
+    Z_n; the posterior is then clipped to the actuator range. With member-wise innovations (no
+    perturbed goals) each update shrinks the anomalies by (I - K_n G_n), so the spread a later
+    period sees is (I - K G) P (I - K G)^T, smaller than the Kalman posterior's by K R K^T:
+    the product equals the stack (``trajectory_update``) with one period indicated and departs
+    from it with several, its later periods weighing less. Arguments as ``trajectory_update``.
+    """
+    E, N, O = Z_hat.shape
+    nu = U.shape[1]
+    X = jnp.concatenate([U, Z_hat.reshape(E, N * O)], axis=1)         # (E, nu + N O)
+    for n in range(N):                                                # static, at trace
+        if indicators is not None and not indicators[n]:
+            continue                                                  # M_n^sel = I
+        Zn = X[:, nu + n * O:nu + (n + 1) * O]                        # (E, O), as carried
+        step_key = None if key is None else jax.random.fold_in(key, n)
+        X = empc_update(X, Zn, goals[n], rho, angle_mask=angle_mask, key=step_key, **options)
+    U_post = X[:, :nu]
+    if ctrl_lo is not None or ctrl_hi is not None:
+        U_post = jnp.clip(U_post, ctrl_lo, ctrl_hi)
+    return U_post
 
 
 def whitened_anomalies(Z_hat, rho, angle_mask=None):

@@ -104,3 +104,30 @@ def test_circle_is_tracked(circle_run):
     g = traj["goal"]
     np.testing.assert_allclose(np.linalg.norm(g[:, :2], axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(g[:, 2], 1.0)
+
+
+def sequential_reference(U, Z, goals, rho, keep):
+    """The product of per-period updates written out: for each period in order, the Kalman
+    form with explicit sample covariances moving [U, Z_1..Z_N] together."""
+    X = np.concatenate([U, Z.reshape(len(U), -1)], axis=1)
+    for n in keep:
+        Zn = X[:, NU + n * O:NU + (n + 1) * O]
+        Xt, Zt = X - X.mean(0), Zn - Zn.mean(0)
+        C_xz, C_zz_hat = Xt.T @ Zt / (len(U) - 1), Zt.T @ Zt / (len(U) - 1)
+        X = X + (goals[n] - Zn) @ np.linalg.solve(C_zz_hat + np.diag(rho ** 2), C_xz.T)
+    return X[:, :NU]
+
+
+@pytest.mark.parametrize("indicators", [None, (0, 1, 0, 1, 1)])
+def test_product_form_is_the_sequence_of_period_updates(rng, indicators):
+    from empc_mj.update import trajectory_product_update
+    U, Z, goals, rho = linear_periods(rng)
+    keep = [n for n in range(N) if indicators is None or indicators[n]]
+    with jax.enable_x64(True):
+        got = np.asarray(trajectory_product_update(
+            *(jnp.asarray(a) for a in (U, Z, goals, rho)), indicators))
+    want = sequential_reference(U, Z, goals, rho, keep)
+    assert np.linalg.norm(got - want) <= 1e-9 * np.linalg.norm(want - U)   # as the stack's
+    stacked = explicit_reference(U, Z, goals, rho, keep)
+    # not the stack with several periods: the later periods see a contracted spread
+    assert np.linalg.norm(got - stacked) > 1e-3 * np.linalg.norm(stacked - U)
