@@ -10,17 +10,22 @@ cache and the call are the controllers' common scaffold (``controller_base``, ``
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .controller_base import (ControllerParams, ControllerState, SamplingController, boolean,
-                              cycle_info, next_state, one_of, option)
+                              cycle_info, next_state, one_of, option, positive_number)
 from .cycle_call import MAX_CYCLE_INDEX, CycleInfo
-from .sampling import SELECTIONS, kept_std, sample_prior, select
+from .errors import UserError
+from .sampling import (SELECTIONS, kept_std, min_time_member, sample_knots, sample_prior, select,
+                       shifted_plan)
 from .state import ANGLE_MASK
-from .update import empc_update, finite_members
+from .update import (empc_update, finite_members, trajectory_product_update,
+                     trajectory_update)
 
 __all__ = ["EMPC", "EMPCParams", "CycleInfo", "MAX_CYCLE_INDEX"]
 
@@ -41,16 +46,38 @@ class EMPCParams(ControllerParams):
 
     selection: str = option("median", one_of(*SELECTIONS),
                             "the command from U+: the median (the paper's, robust to "
-                            "outliers) or the mean")
+                            "outliers), the mean, or min_time (the member whose forecast "
+                            "reaches the goal first; the median while none does)")
+    reach_mae: float = option(0.01, positive_number,
+                              "min_time: the goal tolerance, a 12-variable MAE")
+    trajectory_form: str = option("stack", one_of("stack", "product"),
+                                  "objective trajectory: the stacked update, or the paper's "
+                                  "product of per-period updates taken in order")
     perturb_goals: bool = option(False, boolean, "perturbed goals z_e ~ N(z, C_zz)")
     svd_rtol: float = option(0.0, _rtol, "truncate singular values below rtol * max")
     update_method: str = option("svd", one_of(*UPDATE_METHODS),
                                 "the paper's square-root form (svd) or the same gain from the "
                                 "small Gram matrix (gram, faster on a GPU)")
 
+    # From the config's top level only (the closed loop builds the goals to match them):
+    objective: str = "terminal"          # "terminal" or "trajectory" (every period's goal)
+    indicators: tuple = ()               # o_n per period, () every period
+    knots: int = 1                       # piecewise-constant commands over the horizon
+
     @classmethod
     def config_defaults(cls, config) -> dict:
-        return {name: getattr(config, name) for name in cls.options()}
+        return {name: getattr(config, name) for name in cls.options() if hasattr(config, name)}
+
+    @classmethod
+    def from_config(cls, config) -> "EMPCParams":
+        params = super().from_config(config)
+        if params.selection == "min_time" and (config.trajectory is not None
+                                               or config.objective != "terminal"):
+            raise UserError("invalid configuration: selection min_time needs a goal to reach: "
+                            "a terminal objective without a trajectory")
+        return dataclasses.replace(params, objective=config.objective,
+                                   indicators=tuple(config.objective_indicators),
+                                   knots=config.control_knots)
 
 
 class EMPC(SamplingController):
@@ -60,31 +87,112 @@ class EMPC(SamplingController):
     name = "empc"
     params_type = EMPCParams
 
+    def initial_center(self):
+        """The trim, on every knot: (nu,), or (K, nu) with control knots."""
+        trim = super().initial_center()
+        return trim if self.params.knots == 1 else np.tile(trim, (self.params.knots, 1))
+
     def build_cycle(self, sh):
         p = self.params
         mask = jnp.asarray(ANGLE_MASK)
+        if p.knots > 1:
+            return self._knotted_cycle(sh, mask)
 
         def cycle(state: ControllerState, qpos, qvel, goal, key, phys=None):
             k_prior, k_goal = jax.random.split(key)
             # sample: the first guess around the last command, in the vehicle's wrench basis
             U = sample_prior(k_prior, state.center, state.sigma, sh.P, p.ensemble, sh.lo,
                              sh.hi)                                           # (E, nu)
-            # forecast: every member's command held over the horizon
-            Z_hat = sh.forecast(qpos, qvel, U, phys)[:, -1, :]                # (E, 12)
-            goal = jnp.asarray(goal, U.dtype)
-            # the program for a cycle whose forecast was not finite (``step``) leaves out the
-            # members that blew up; the everyday program does not look
-            U_used, Z_used, keep = (finite_members(U, Z_hat) if p.drop_non_finite
-                                    else (U, Z_hat, None))
-            # update: the ensemble Kalman analysis toward the goal
-            U_post = empc_update(U_used, Z_used, goal, sh.rho, angle_mask=mask, key=k_goal,
-                                 perturb_goals=p.perturb_goals, svd_rtol=p.svd_rtol,
-                                 ctrl_lo=sh.lo, ctrl_hi=sh.hi, method=p.update_method)
+            options = dict(angle_mask=mask, key=k_goal, perturb_goals=p.perturb_goals,
+                           svd_rtol=p.svd_rtol, ctrl_lo=sh.lo, ctrl_hi=sh.hi,
+                           method=p.update_method)
+            # forecast: every member's command held over the horizon; the whole forecast where
+            # the objective or the selection reads every period
+            whole = p.objective == "trajectory" or p.selection == "min_time"
+            Z_all = sh.forecast(qpos, qvel, U, phys) if whole else None       # (E, N, 12)
+            Z_hat = Z_all[:, -1, :] if whole else sh.forecast(qpos, qvel, U, phys)[:, -1, :]
+            Z_raw, keep = Z_hat, None                                         # (E, 12)
+            if p.drop_non_finite:
+                U, Z_hat, Z_all, keep = self._left_out(U, Z_hat, Z_all)
+            # update: the ensemble Kalman analysis toward the goal (every period's, or the last)
+            if p.objective == "trajectory":
+                goals = jnp.asarray(goal, U.dtype).reshape(Z_all.shape[1:])   # (N, 12)
+                U_post = self._trajectory_update(U, Z_all, goals, sh.rho, options)
+            else:
+                goal = jnp.asarray(goal, U.dtype)
+                U_post = empc_update(U, Z_hat, goal, sh.rho, **options)
             # select: the plant's command from the posterior ensemble
-            ctrl = select(U_post, p.selection, keep)                          # (nu,)
+            if p.selection == "min_time":
+                ctrl = self._min_time(U, U_post, Z_all, goal, mask)          # (nu,)
+            else:
+                ctrl = select(U_post, p.selection, keep)                      # (nu,)
             post_std = kept_std(U_post, keep)                                 # (nu,)
-            info = cycle_info(post_std, state.sigma, Z_hat, Z_used, sh.rho,
+            info = cycle_info(post_std, state.sigma, Z_raw, Z_hat, sh.rho, tracks=Z_all,
                               count_dropped=p.drop_non_finite)
             return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
+
+        return cycle
+
+    def _trajectory_update(self, U, Z_all, goals, rho, options):
+        """The trajectory objective's update in the chosen form (``trajectory_form``)."""
+        update = (trajectory_product_update if self.params.trajectory_form == "product"
+                  else trajectory_update)
+        return update(U, Z_all, goals, rho, self.params.indicators or None, **options)
+
+    @staticmethod
+    def _left_out(U, Z_hat, Z_all):
+        """The second program's (``SamplingController.step``): members whose forecast is not
+        finite replaced by the kept members' mean (``update.finite_members``), over the whole
+        forecast where the cycle keeps it; (U, Z_hat, Z_all, keep (E,))."""
+        if Z_all is None:
+            U, Z_hat, keep = finite_members(U, Z_hat)
+            return U, Z_hat, None, keep
+        U, flat, keep = finite_members(U, Z_all.reshape(Z_all.shape[0], -1))
+        Z_all = flat.reshape(Z_all.shape)
+        return U, Z_all[:, -1, :], Z_all, keep
+
+    def _min_time(self, U, U_post, Z_all, goal, mask):
+        """The min_time member's controls (m,), the median while no member reaches the goal."""
+        best = min_time_member(U, U_post, Z_all, goal, self.params.reach_mae, mask)
+        return jnp.where(best >= 0, U_post[jnp.maximum(best, 0)], select(U_post, "median"))
+
+    def _knotted_cycle(self, sh, mask):
+        """The cycle with K piecewise-constant commands over the horizon (``control_knots``):
+        the update moves the flattened knots (E, K nu) together; the plant gets the selected
+        plan's first knot; the next first guess is centred on that plan shifted by one period
+        (``sampling.shifted_plan``), as MuJoCo MPC and hydrax warm-start their splines."""
+        p, K = self.params, self.params.knots
+        segment = self.spec.periods // K
+        lo, hi = jnp.tile(sh.lo, K), jnp.tile(sh.hi, K)                      # (K nu,)
+
+        def cycle(state: ControllerState, qpos, qvel, goal, key, phys=None):
+            k_prior, k_goal = jax.random.split(key)
+            U = sample_knots(k_prior, state.center, state.sigma, sh.P, p.ensemble, sh.lo,
+                             sh.hi)                                           # (E, K, nu)
+            E, nu = U.shape[0], U.shape[2]
+            Z_all = sh.forecast(qpos, qvel, U, phys)                          # (E, N, 12)
+            goal = jnp.asarray(goal, U.dtype)
+            options = dict(angle_mask=mask, key=k_goal, perturb_goals=p.perturb_goals,
+                           svd_rtol=p.svd_rtol, ctrl_lo=lo, ctrl_hi=hi, method=p.update_method)
+            flat = U.reshape(E, K * nu)                                       # (E, K nu)
+            Z_raw, keep = Z_all[:, -1], None
+            if p.drop_non_finite:
+                flat, _, Z_all, keep = self._left_out(flat, Z_raw, Z_all)
+            if p.objective == "trajectory":
+                post = self._trajectory_update(flat, Z_all, goal.reshape(Z_all.shape[1:]),
+                                               sh.rho, options)
+            else:
+                post = empc_update(flat, Z_all[:, -1], goal, sh.rho, **options)
+            U_post = post.reshape(E, K, nu)
+            if p.selection == "min_time":
+                plan = self._min_time(flat, post, Z_all, goal, mask).reshape(K, nu)
+            else:
+                plan = select(U_post, p.selection, keep)                      # (K, nu)
+            post_std = kept_std(U_post[:, 0], keep)                           # (nu,)
+            Z_hat = Z_all[:, -1]                                              # (E, 12)
+            info = cycle_info(post_std, state.sigma, Z_raw, Z_hat, sh.rho, tracks=Z_all,
+                              count_dropped=p.drop_non_finite)
+            sigma = p.spread.next_sigma(state.sigma, post_std, sh.P)
+            return plan[0], ControllerState(shifted_plan(plan, segment), sigma), info
 
         return cycle

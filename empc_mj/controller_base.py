@@ -38,7 +38,8 @@ from .update import kept_mean_filled, whitened_gram
 
 
 class ControllerState(NamedTuple):
-    center: jax.Array   # (nu,) mean of the next first-guess ensemble (the applied command)
+    center: jax.Array   # (nu,) mean of the next first-guess ensemble (the applied command);
+    # (K, nu) with control knots (the last plan, shifted by a period)
     sigma: jax.Array    # () prior spread, in units of the vehicle's perturbation basis
     # (NumPy between cycles: jit_cycle carries the state through the host with the command)
 
@@ -201,11 +202,15 @@ class SamplingController:
         estimator's parameter members, goes to ``sh.forecast`` as it is."""
         raise NotImplementedError
 
+    def initial_center(self):
+        """The first cycle's first-guess centre: the hover trim (nu,)."""
+        return self.vehicle.trim
+
     def init(self):
         """The state before the first cycle: a ``ControllerState``, inside an
         ``estimating.EstimatingState`` for an estimating controller."""
         dtype = jnp.result_type(float)     # host arrays: the state travels in the call's vector
-        state = ControllerState(center=np.asarray(self.vehicle.trim, dtype),
+        state = ControllerState(center=np.asarray(self.initial_center(), dtype),
                                 sigma=np.asarray(self.params.spread.sigma0, dtype))
         if self.estimation is None:
             return state
@@ -240,21 +245,24 @@ def next_state(spread: SpreadRule, state: ControllerState, ctrl, post_std, P) ->
     return ControllerState(center=ctrl, sigma=spread.next_sigma(state.sigma, post_std, P))
 
 
-def cycle_info(post_std, sigma, Z_hat, Z_prior, rho, count_dropped: bool = False) -> CycleInfo:
+def cycle_info(post_std, sigma, Z_hat, Z_prior, rho, tracks=None,
+               count_dropped: bool = False) -> CycleInfo:
     """``CycleInfo`` of a cycle: forecast positions/mean over the rollouts ``Z_hat`` (E, 12),
     the gain-health Gram matrix from the prior-drawn ensemble ``Z_prior`` (``weakest_singular``
-    solves it on the host when read). With ``count_dropped`` (the program for a cycle whose
-    forecast was not finite, ``SamplingController.step``), also the count of rollouts that are
-    not finite, and the mean and Gram matrix over the others."""
-    dropped = 0
+    solves it on the host when read). ``tracks`` (E, N, 12), the whole forecast where a cycle
+    keeps it anyway: its positions (E, N, 3) in place of the horizon's (the recording draws
+    them as the members' predicted tracks; the default cycle keeps its program as it was).
+    With ``count_dropped`` (the program for a cycle whose forecast was not finite,
+    ``SamplingController.step``), also the count of rollouts that are not finite, and the mean
+    and Gram matrix over the others."""
+    dropped, Z_mean_over = 0, Z_hat
     if count_dropped:
         finite = jnp.all(jnp.isfinite(Z_hat), axis=1)                         # (E,)
         dropped = jnp.sum(~finite)
         Z_prior = kept_mean_filled(Z_prior, jnp.all(jnp.isfinite(Z_prior), axis=1))
         Z_mean_over = kept_mean_filled(Z_hat, finite)
-    else:
-        Z_mean_over = Z_hat
-    return CycleInfo(posterior_std=post_std, prior_sigma=sigma, forecast_pos=Z_hat[:, POS],
+    return CycleInfo(posterior_std=post_std, prior_sigma=sigma,
+                     forecast_pos=Z_hat[:, POS] if tracks is None else tracks[..., POS],
                      forecast_mean=Z_mean_over.mean(axis=0),
                      spread_gram=whitened_gram(Z_prior, rho, jnp.asarray(ANGLE_MASK)),
                      dropped_members=dropped)

@@ -57,14 +57,59 @@ def sample_prior(key, center, sigma, P, E, ctrl_lo, ctrl_hi):
     return jnp.clip(center + sigma * eps @ P.T, ctrl_lo, ctrl_hi)
 
 
+def sample_knots(key, center, sigma, P, E, ctrl_lo, ctrl_hi):
+    """``sample_prior`` for K piecewise-constant commands: center (K, nu), each member perturbing
+    every knot independently, U_0 = center + sigma * eps P^T, eps ~ N(0, I) (E, K, k): (E, K, nu).
+    """
+    eps = jax.random.normal(key, (E, *center.shape[:-1], P.shape[1]), center.dtype)  # (E, K, k)
+    return jnp.clip(center + sigma * eps @ P.T, ctrl_lo, ctrl_hi)
+
+
+def shifted_plan(plan, segment: int):
+    """The warm start of the next cycle's knots (K, nu): the plan one control period later,
+    averaged over each new knot's segment of ``segment`` periods (its piecewise-constant L2
+    projection), the last knot held: knot j becomes ((segment - 1) plan_j + plan_{j+1}) /
+    segment, i.e. plan_{j+1} when every knot is one period long."""
+    later = jnp.concatenate([plan[1:], plan[-1:]])                  # (K, nu)
+    return ((segment - 1) * plan + later) / segment
+
+
+def min_time_member(U, U_post, Z_all, goal, reach_mae, angle_mask):
+    """The paper's minimum-time selection ("Control Selection": keep the whole forecast, pick
+    the member whose state performs best earliest): the index of the posterior member whose
+    forecast first comes within ``reach_mae`` of the goal (the 12-variable mean absolute error,
+    angles wrapped), ties broken by the MAE at the horizon; -1 when none reaches it.
+
+    The posterior members' forecasts are not run: they come from the prior's through the
+    ensemble's own linear model, the paper's forward Gaussian process G = C_zu C_uu^{-1}:
+    Z+_e = Z_e + G (u+_e - u_e).
+
+    U, U_post: (E, m) prior and posterior controls; Z_all: (E, N, 12) the prior's forecast;
+    goal: (12,); angle_mask: (12,) bool. Returns () int32.
+    """
+    E, N, O = Z_all.shape
+    A = U - U.mean(axis=0)                                          # (E, m)
+    Zf = Z_all.reshape(E, N * O)
+    G_T = jnp.linalg.solve(A.T @ A, A.T @ (Zf - Zf.mean(axis=0)))  # (m, N O) = G^T
+    Z_post = (Zf + (U_post - U) @ G_T).reshape(E, N, O)             # (E, N, 12)
+    d = goal - Z_post
+    d = jnp.where(angle_mask, jnp.pi - jnp.mod(jnp.pi - d, 2 * jnp.pi), d)
+    mae = jnp.mean(jnp.abs(d), axis=-1)                             # (E, N)
+    reached = mae < reach_mae
+    first = jnp.where(reached.any(axis=1), jnp.argmax(reached, axis=1), N)   # (E,)
+    score = first + mae[:, -1] / (1.0 + mae[:, -1])                 # earliest, then closest
+    best = jnp.argmin(score)
+    return jnp.where(first[best] < N, best, -1).astype(jnp.int32)
+
+
 def select(U_post, how: str, keep=None):
-    """The command the plant gets from the posterior ensemble (E, nu) -> (nu,); with ``keep``
+    """The command the plant gets from the posterior ensemble (E, ...) -> (...); with ``keep``
     (E,) bool, from the kept members only (``update.finite_members``)."""
-    if how not in SELECTIONS:
+    if how not in ("median", "mean"):     # min_time is the controller's own
         raise ValueError(f"unknown selection {how!r}")
     if keep is None:
         return jnp.median(U_post, axis=0) if how == "median" else jnp.mean(U_post, axis=0)
-    kept = jnp.where(keep[:, None], U_post, jnp.nan)
+    kept = jnp.where(keep.reshape(-1, *[1] * (U_post.ndim - 1)), U_post, jnp.nan)
     return jnp.nanmedian(kept, axis=0) if how == "median" else jnp.nanmean(kept, axis=0)
 
 
@@ -73,7 +118,8 @@ def kept_std(U_post, keep=None):
     None)."""
     if keep is None:
         return jnp.std(U_post, axis=0, ddof=1)
-    return jnp.nanstd(jnp.where(keep[:, None], U_post, jnp.nan), axis=0, ddof=1)
+    kept = jnp.where(keep.reshape(-1, *[1] * (U_post.ndim - 1)), U_post, jnp.nan)
+    return jnp.nanstd(kept, axis=0, ddof=1)
 
 
-SELECTIONS = ("median", "mean")
+SELECTIONS = ("median", "mean", "min_time")   # min_time: EMPC's, ``min_time_member``

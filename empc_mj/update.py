@@ -7,10 +7,13 @@ Control I", section "Ensemble Control"; everything else in the package feeds it 
 from __future__ import annotations
 
 import jax
+import jax.scipy.linalg
 import jax.numpy as jnp
 import numpy as np
 
 from .linalg import spd_solve
+
+UNROLLED_MAX = 12   # the Gram solve is unrolled (linalg.spd_solve) up to this many variables
 
 
 def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goals=False,
@@ -79,7 +82,10 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
         U_post = U + ((D @ W) * inv) @ (W.T @ (S.T @ A))            # (E, nu)
     elif method == "gram":
         G = S.T @ S + jnp.eye(S.shape[1], dtype=S.dtype)            # (O, O) = W (Sigma^2+I) W^T
-        U_post = U + D @ spd_solve(G, S.T @ A)                      # (E, nu)
+        if S.shape[1] <= UNROLLED_MAX:
+            U_post = U + D @ spd_solve(G, S.T @ A)                  # (E, nu)
+        else:    # a stacked trajectory objective: an unrolled O^3 solve would not compile
+            U_post = U + D @ jax.scipy.linalg.solve(G, S.T @ A, assume_a="pos")
     else:
         raise ValueError(f"unknown method {method!r}")
     if ctrl_lo is not None or ctrl_hi is not None:
@@ -105,6 +111,92 @@ def kept_mean_filled(X, keep):
     """X (E, n) with the rows where ``keep`` (E,) is False replaced by the kept rows' mean."""
     mean = jnp.where(keep[:, None], X, 0.0).sum(axis=0) / jnp.maximum(keep.sum(), 1)
     return jnp.where(keep[:, None], X, mean)
+
+
+def trajectory_update(U, Z_hat, goals, rho, indicators=None, *, angle_mask=None, **options):
+    r"""The trajectory-tracking update U+ = U M^traj from every period's forecast (pure).
+
+    The paper's fixed-interval controller ("Finite-Interval Trajectory Tracking Controller")
+    specifies z_n over the horizon (0, N] where the indicator o_n = 1 and combines the
+    per-period updates, U^traj = U prod_n M_n^sel (M_n^sel = M_n if o_n = 1, else I). Here the
+    periods' performance variables are stacked into one vector, the batch form of the same
+    Bayesian update: with Z^s = [Z_n]_{o_n = 1} (E, O |o|), z^s = [z_n]_{o_n = 1} and
+    C_zz^s = blockdiag(diag(rho^2), ...), the objective
+
+        J(u) = 1/2 sum_{n: o_n = 1} (z_n - G_n(x_0, u))^T C_zz^{-1} (z_n - G_n(x_0, u))
+             + 1/2 (u - u_bar)^T C_uu^{-1} (u - u_bar)
+
+    is the terminal one of ``empc_update`` on the stacked variables, so
+
+        u+_e = u_e + C_uz^s (C_zz_hat^s + C_zz^s)^{-1} (z^s - z_hat^s_e),
+
+    one solve on S^s = diag(1/rho^s) Z~^s / sqrt(E-1) (E, O |o|), in the Gram form (the SVD's
+    gain identically, ``empc_update``'s ``method="gram"``; ``svd_rtol`` from its spectrum).
+    For a linear map u -> z_n and exact (square-root) per-period updates that carry each later
+    period's forecast through the earlier updates (Z_m <- Z_m M_n, the smoother's sequential
+    form), the product and the stack are the same posterior, independent observations being
+    assimilable in any grouping; the stack needs no (E, E) message and no order. With the
+    single indicator o = (0, ..., 0, 1) it is ``empc_update`` on the terminal state, bit for
+    bit.
+
+    Args:
+      U: (E, nu) prior control ensemble (with control knots, the knots flattened: (E, K nu)).
+      Z_hat: (E, N, O) forecast performance variables at the end of each period.
+      goals: (N, O) the reference z_n at the end of each period.
+      rho: (O,) per-variable tolerances, the same in every period.
+      indicators: N flags o_n (Python bools or 0/1, static); None: every period.
+      angle_mask: (O,) bool, wrapped variables; ``options`` go to ``empc_update``.
+
+    Returns:
+      (E, nu) posterior control ensemble.
+    """
+    E, N, O = Z_hat.shape
+    keep = np.asarray([n for n in range(N) if indicators is None or indicators[n]])  # static
+    if len(keep) == 1:                                                # M^term, as it is
+        return empc_update(U, Z_hat[:, keep[0]], goals[keep[0]], rho, angle_mask=angle_mask,
+                           **options)
+    if len(keep) < N:
+        Z_hat, goals = Z_hat[:, keep], goals[keep]
+    stack = lambda a: None if a is None else jnp.tile(jnp.asarray(a), len(keep))  # noqa: E731
+    if options.get("method", "svd") == "svd":
+        # XLA's CPU SVD of a (100, 48) stack took 30-70 ms against 1.3 ms for the eigensolver
+        # of its 48 x 48 Gram matrix (2 loaded cores): the same gain from the Gram form.
+        options = {**options, "method": "gram"}
+    return empc_update(U, Z_hat.reshape(E, len(keep) * O), goals.reshape(len(keep) * O),
+                       stack(rho), angle_mask=stack(angle_mask), **options)   # (E, nu)
+
+
+def trajectory_product_update(U, Z_hat, goals, rho, indicators=None, *, angle_mask=None,
+                              key=None, ctrl_lo=None, ctrl_hi=None, **options):
+    r"""The paper's product form of the trajectory update, U^traj = U prod_n M_n^sel (pure).
+
+    The periods are taken in order; period n's update M_n (``empc_update`` toward z_n) moves the
+    controls and every period's forecast alike, the later periods' forecasts being carried
+    through the earlier updates as a smoother carries its states:
+
+        X = [U, Z_1, ..., Z_N] (E, nu + N O),
+        X <- X + D_n (S_n^T S_n + I)^{-1} S_n^T X~ / sqrt(E-1)
+
+    for each n with o_n = 1, with S_n, D_n the whitened anomalies and innovations of the current
+    Z_n; the posterior is then clipped to the actuator range. With member-wise innovations (no
+    perturbed goals) each update shrinks the anomalies by (I - K_n G_n), so the spread a later
+    period sees is (I - K G) P (I - K G)^T, smaller than the Kalman posterior's by K R K^T:
+    the product equals the stack (``trajectory_update``) with one period indicated and departs
+    from it with several, its later periods weighing less. Arguments as ``trajectory_update``.
+    """
+    E, N, O = Z_hat.shape
+    nu = U.shape[1]
+    X = jnp.concatenate([U, Z_hat.reshape(E, N * O)], axis=1)         # (E, nu + N O)
+    for n in range(N):                                                # static, at trace
+        if indicators is not None and not indicators[n]:
+            continue                                                  # M_n^sel = I
+        Zn = X[:, nu + n * O:nu + (n + 1) * O]                        # (E, O), as carried
+        step_key = None if key is None else jax.random.fold_in(key, n)
+        X = empc_update(X, Zn, goals[n], rho, angle_mask=angle_mask, key=step_key, **options)
+    U_post = X[:, :nu]
+    if ctrl_lo is not None or ctrl_hi is not None:
+        U_post = jnp.clip(U_post, ctrl_lo, ctrl_hi)
+    return U_post
 
 
 def whitened_anomalies(Z_hat, rho, angle_mask=None):
