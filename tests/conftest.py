@@ -71,3 +71,17 @@ def rk4_forecast(vehicle):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+# pytest-xdist hands each worker whole files (``--dist loadfile``), in collection order
+# (``--no-loadscope-reorder``, pyproject.toml). The files that take longest start first, so that
+# no worker is left alone with a long file at the end; the rest follow in their usual order.
+LONGEST_FIRST = ("test_sweep.py", "test_cli.py", "test_baselines.py", "test_integrate.py",
+                 "test_models.py", "test_forecast.py", "test_closed_loop.py", "test_robust.py",
+                 "test_estimation_runs.py", "test_world_runs.py", "test_dropped_members.py",
+                 "test_cycle.py", "test_forecast_grid.py", "test_tracking.py", "test_knots.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FIRST)))   # stable
