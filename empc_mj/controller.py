@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .controller_base import (ControllerParams, ControllerState, SamplingController, boolean,
                               cycle_info, next_state, one_of, option, positive_number)
@@ -86,11 +85,6 @@ class EMPC(SamplingController):
 
     name = "empc"
     params_type = EMPCParams
-
-    def initial_center(self):
-        """The trim, on every knot: (nu,), or (K, nu) with control knots."""
-        trim = super().initial_center()
-        return trim if self.params.knots == 1 else np.tile(trim, (self.params.knots, 1))
 
     def build_cycle(self, sh):
         p = self.params

@@ -203,8 +203,11 @@ class SamplingController:
         raise NotImplementedError
 
     def initial_center(self):
-        """The first cycle's first-guess centre: the hover trim (nu,)."""
-        return self.vehicle.trim
+        """The first cycle's first-guess centre: the hover trim (nu,), on every knot (K, nu)
+        for a controller with control knots (``params.knots``)."""
+        knots = getattr(self.params, "knots", 1)
+        trim = self.vehicle.trim
+        return trim if knots == 1 else np.tile(trim, (knots, 1))
 
     def init(self):
         """The state before the first cycle: a ``ControllerState``, inside an

@@ -47,10 +47,12 @@ def controller_params(config):
                         f"{config.cycles} control cycles; at most {MAX_CYCLE_INDEX} (the cycle "
                         "index travels exactly in float32)")
     cls = CONTROLLERS[config.controller]
-    if cls is not EMPC and (config.objective != "terminal" or config.control_knots != 1):
+    if not issubclass(cls, SamplingController) and (config.objective != "terminal"
+                                                     or config.control_knots != 1):
         raise UserError(f"invalid configuration: objective trajectory and control_knots > 1 "
-                        f"are EMPC's; controller {config.controller} takes a terminal goal "
-                        "and a held command")
+                        f"are the sampling controllers' ({', '.join(sampling_controllers())}); "
+                        f"controller {config.controller} takes a terminal goal and plans its "
+                        "own commands")
     if config.estimator != "none" and not issubclass(cls, SamplingController):
         raise UserError(f"invalid configuration: controller {config.controller} plans on the "
                         "host and takes no estimator; use estimator none, or a controller on "

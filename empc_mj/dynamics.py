@@ -7,7 +7,7 @@ its two triangular solves, and solves M qacc = qfrc_smooth with a Cholesky unrol
 time (``linalg.spd_solve``), which XLA fuses into one kernel: on two CPU cores the library
 calls were a fifth of ``mjx.forward``'s time; on a GPU the forecast went from 58 to 24 device
 operations per evaluation (BENCHMARKS.md). Models with constraint rows (contacts, equality
-constraints, joint limits) or many degrees of freedom take ``mjx.forward`` unchanged. ``tests/test_integrate.py`` checks both against ``mjx.forward``.
+constraints, joint limits) or many degrees of freedom take ``mjx.forward`` unchanged. ``tests/test_integrate.py`` checks the first against C MuJoCo's ``mj_forward`` and the second against ``mjx.forward``.
 """
 
 from __future__ import annotations

@@ -3,8 +3,8 @@ compiled call per cycle.
 
 Each cycle, given the measurement y_k (in the call's qpos/qvel slots, the free joint at y_k):
 
-1. forecast: the filter's last posterior over one period with the command that was applied
-   (the controller's ``center``), each member with its own parameters
+1. forecast: the filter's last posterior over one period with the command that was applied,
+   each member with its own parameters
    (``ensemble_model.forecast``); on the first cycle, the prior ensemble drawn around y_k;
 2. analyse: the ETKF update on y_k (``estimator.analyse``), giving the posterior and the NIS;
 3. control: the controller's own cycle from the posterior mean state, its forecast member e
@@ -39,6 +39,7 @@ class EstimatingState(NamedTuple):
     members: jax.Array     # (E_f, 12) the filter's posterior members at the last cycle
     theta: jax.Array       # (E_f, P) their parameters
     started: jax.Array     # () 0 before the first analysis, then 1
+    applied: jax.Array     # (nu,) the command the plant flew since the last cycle
 
 
 class Estimate(NamedTuple):
@@ -52,9 +53,11 @@ class Estimate(NamedTuple):
 def initial_state(control_state, settings: EstimationSettings, members: int):
     """The state before the first cycle: the filter's ensemble is drawn on the first analysis."""
     P = len(settings.params.columns)
-    dtype = np.asarray(control_state.center).dtype
-    return EstimatingState(control_state, np.zeros((members, 12), dtype),
-                           np.zeros((members, P), dtype), np.zeros((), dtype))
+    center = np.asarray(control_state.center)          # (nu,), or (K, nu) with control knots
+    first = center if center.ndim == 1 else center[0]
+    return EstimatingState(control_state, np.zeros((members, 12), center.dtype),
+                           np.zeros((members, P), center.dtype), np.zeros((), center.dtype),
+                           first.copy())
 
 
 def estimating_cycle(inner: Callable, vehicle: Vehicle, settings: EstimationSettings,
@@ -79,7 +82,7 @@ def estimating_cycle(inner: Callable, vehicle: Vehicle, settings: EstimationSett
         x0 = jnp.where(jnp.arange(12) < m, y, 0.0)
         fresh = init(params, x0, k_init, members)
         last = EnsembleState(state.members, state.theta)
-        moved = forecast(last, state.control.center, k_walk, step, params, control_period)
+        moved = forecast(last, state.applied, k_walk, step, params, control_period)
         prior = jax.tree.map(lambda a, b: jnp.where(state.started > 0, a, b), moved, fresh)
         post, nis = analyse(prior, y[:m], r, settings.observe, inflation=settings.inflation)
         x_mean, theta_mean = ensemble_mean(post)                              # (12,), (P,)
@@ -94,7 +97,8 @@ def estimating_cycle(inner: Callable, vehicle: Vehicle, settings: EstimationSett
         _, theta_std = parameter_stats(post)
         estimate = Estimate(x_mean, theta_mean, theta_std, nis)
         new_state = EstimatingState(control, post.members, post.theta,
-                                    jnp.ones((), state.started.dtype))
+                                    jnp.ones((), state.started.dtype),
+                                    jnp.asarray(ctrl, state.applied.dtype))
         return ctrl, new_state, info._replace(estimate=estimate)
 
     return cycle

@@ -44,19 +44,21 @@ from .state import free_joint_to_state
 
 
 CPU_BATCH = 2048   # members per vmapped batch on the CPU backend (see ``forecast``)
-# For ensembles in this range the CPU forecast loops over the Runge-Kutta stages (``rk_step``'s
-# ``loop_stages``): a cold compile of Experiment 1's cycle 9.9 -> 6.6 s at no cost to the run
-# (E = 100 and 1024: the same or faster). Outside it the loop's cost shows: its per-iteration
-# overhead below (E = 16: forecast 1.8 -> 2.3 ms), ~8 % in the batched forecast above
-# (E = 4096), where a run of many cycles outweighs a few seconds of compile. A GPU keeps the
-# unrolled stages (fewer loop iterations, each a round of launches; not measured there).
-STAGE_LOOP_MIN_E, STAGE_LOOP_MAX_E = 100, CPU_BATCH
+# Up to CPU_BATCH members the CPU forecast loops over the Runge-Kutta stages (``rk_step``'s
+# ``loop_stages``): one traced evaluation of the dynamics instead of one per stage, so a cold
+# trace and compile of the cycle takes ~40 % less (E = 16: 23 -> 14 s; E = 64: 24-29 -> 13 s;
+# Experiment 1's E = 100: 9.9 -> 6.6 s). The run's cost is nothing from E = 64 on (faster
+# there), up to ~0.7 ms a cycle at E = 16, which a run repays only after ~10^4 cycles; ~8 % in
+# the batched forecast above CPU_BATCH (E = 4096), where a run of many cycles outweighs a few
+# seconds of compile. A GPU keeps the unrolled stages (fewer loop iterations, each a round of
+# launches).
+STAGE_LOOP_MAX_E = CPU_BATCH
 
 
 def loops_stages(members: int) -> bool:
     """Whether a forecast of ``members`` rollouts loops over the RK stages (a compile-time
     choice on the CPU backend, above)."""
-    return jax.default_backend() == "cpu" and STAGE_LOOP_MIN_E <= members <= STAGE_LOOP_MAX_E
+    return jax.default_backend() == "cpu" and members <= STAGE_LOOP_MAX_E
 
 IMPLS = ("jax", "warp")   # MJX implementations the forecast runs on (ForecastSpec.impl)
 INTEGRATORS = (*TABLEAUS, "mjx")   # ForecastSpec.integrator

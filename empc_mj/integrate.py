@@ -110,7 +110,7 @@ def rk_step(qacc, layout: JointLayout, data, dt: float, loop_stages: bool = Fals
     instead of one each: the same arithmetic (to round-off in the weighted sums), a quarter of
     RK4's program (a seventh of RK6's) to trace and compile (RK4's forecast's cold compile on two
     CPU cores drops by more than half), at the cost of a loop iteration a stage; ``forecast``
-    says where it is used (``STAGE_LOOP_MIN_E``). A chain (RK4) carries the last stage's
+    says where it is used (``STAGE_LOOP_MAX_E``). A chain (RK4) carries the last stage's
     derivative and a running sum; any other tableau carries all of them, (stages, n).
     """
     tab = TABLEAUS[method]

@@ -62,10 +62,9 @@ def forecast(vehicle, forecast_spec):
 
 @pytest.fixture(scope="session")
 def rk4_forecast(vehicle):
-    """The controller's default forecast: the fourth-order RK4 over MJX's dynamics at
-    0.125 s, and the same at 0.05 s (to compare with C MuJoCo's RK4 on one grid)."""
-    return {dt: jit(make_forecast(vehicle, ForecastSpec(0.25, 4, dt, integrator="rk4")))
-            for dt in (0.125, 0.05)}
+    """{0.125: the controller's default forecast}: the fourth-order RK4 over MJX's dynamics at
+    0.125 s over the paper's horizon."""
+    return {0.125: jit(make_forecast(vehicle, ForecastSpec(0.25, 4, 0.125, integrator="rk4")))}
 
 
 @pytest.fixture
@@ -76,10 +75,10 @@ def rng():
 # pytest-xdist hands each worker whole files (``--dist loadfile``), in collection order
 # (``--no-loadscope-reorder``, pyproject.toml). The files that take longest start first, so that
 # no worker is left alone with a long file at the end; the rest follow in their usual order.
-LONGEST_FIRST = ("test_sweep.py", "test_cli.py", "test_baselines.py", "test_integrate.py",
-                 "test_models.py", "test_forecast.py", "test_closed_loop.py", "test_robust.py",
-                 "test_estimation_runs.py", "test_world_runs.py", "test_dropped_members.py",
-                 "test_cycle.py", "test_forecast_grid.py", "test_tracking.py", "test_knots.py")
+LONGEST_FIRST = ("test_sweep.py", "test_cli.py", "test_integrate.py", "test_forecast.py",
+                 "test_models.py", "test_baselines.py", "test_estimation_runs.py",
+                 "test_update.py", "test_estimator.py", "test_closed_loop.py", "test_robust.py",
+                 "test_tracking.py", "test_world_runs.py", "test_forecast_grid.py")
 
 
 def pytest_collection_modifyitems(config, items):

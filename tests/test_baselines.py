@@ -19,13 +19,17 @@ import numpy as np
 import pytest
 
 from empc_mj.baselines import common
-from empc_mj.baselines.mppi import mppi_weights, weighted_command
-from empc_mj.baselines.ps import best_member
+from empc_mj.baselines.cem import CEM
+from empc_mj.baselines.mppi import MPPI, MPPIParams, mppi_weights, weighted_command
+from empc_mj.baselines.ps import PredictiveSampling, PSParams, best_member
 from empc_mj.controllers import CONTROLLERS, build_controller, check_options
 from empc_mj.errors import UserError
+from empc_mj.forecast import ForecastSpec
 from empc_mj.model import PACKAGE_MODELS, analyse
 from empc_mj.scenarios import default_config
 from empc_mj.simulate import simulate
+
+from standin import with_linear_forecast
 
 E_TEST = 64
 DURATION = 15.0
@@ -106,16 +110,20 @@ def test_mppi_weights_tend_to_argmin():
 
 def test_mppi_at_zero_temperature_is_predictive_sampling(vehicle):
     """Whole cycle: MPPI with the nominal among its members and lambda = 1e-30 applies the same
-    command as predictive sampling from the same key (same draw, same forecast, same J).
+    command as predictive sampling from the same key (same draw, same forecast, same J). What
+    differs is the choice from the costs alone, so both plan on the stand-in forecast
+    (``standin.py``), at a fraction of the MJX forecast's compile.
 
     Two compilations of different cycles: XLA may order the draw's 4 x 4 product or the
     forecast's sums differently, an ulp of the ~4.9 N commands (4.8e-7 N) apart, so within
     1e-6 N (2 ulps) rather than bit for bit; the positions, near 0 m after a 1 s forecast, move
     far less than 1e-6 m from such a command difference."""
     goal = np.asarray(default_config("climb").waypoints[0])
-    opts = {"temperature": 1e-30, "include_nominal": True, "noise_scale": 30.0}
-    mppi = build_controller(climb("mppi", opts), vehicle)
-    ps = build_controller(climb("ps", TUNED["ps"]), vehicle)          # compiled already
+    spec = ForecastSpec(0.25, 4, 0.125)
+    mppi = with_linear_forecast(MPPI)(vehicle, spec, MPPIParams(
+        ensemble=E_TEST, temperature=1e-30, include_nominal=True, noise_scale=30.0))
+    ps = with_linear_forecast(PredictiveSampling)(vehicle, spec,
+                                                  PSParams(ensemble=E_TEST, noise_scale=30.0))
     qpos, qvel = np.zeros(vehicle.model.nq), np.zeros(vehicle.model.nv)
     qpos[vehicle.qpos_adr + 3] = 1.0
     sm, sp = mppi.init(), ps.init()
@@ -175,6 +183,9 @@ def test_registry_and_budget():
     ("cem", {"iterations": 2.5}, "cem.iterations must be an integer >= 1"),
     ("cem", {"elite_fraction": 1.5}, "cem.elite_fraction must be a number in (0, 1]"),
     ("cem", {"iterations": 40}, "leaves fewer than 2 of the 64 members"),
+    ("mppi", {"knots": 3}, "mppi.knots must divide horizon_steps (4)"),
+    ("ps", {"knots": 0}, "ps.knots must be an integer >= 1"),
+    ("cem", {"cost": "stage"}, "cem.cost must be one of terminal, running"),
     ("empc", {"temperature": 1.0}, "unknown controller_options for empc: temperature"),
     ("empc", {"selection": "mode"}, "empc.selection must be one of median, mean"),
     ("empc", {"svd_rtol": 1.0}, "empc.svd_rtol must be in [0, 1)"),
@@ -209,3 +220,55 @@ def test_compiled_once_per_configuration(vehicle):
         _, s, _ = a.step(s, qpos, qvel, goal, jax.random.key(k))
     _, _, _ = b.step(b.init(), qpos, qvel, goal, jax.random.key(9))
     assert [fn._cache_size() for fn in a.compiled()] == [1]      # JAX's own cache: one compile
+
+
+def test_running_cost_sums_the_terminal_cost_over_the_periods(rng):
+    """``cost = "running"``: J over every period's forecast is the sum of the terminal J of
+    each period, the prior term counted once (float32 sums of O(1e4) terms: 1e-5 relative)."""
+    E, N, nu = 6, 4, 4
+    P = rng.standard_normal((nu, 4))
+    U = jnp.asarray(5 + rng.standard_normal((E, 2, nu)), jnp.float32)       # two knots
+    center = jnp.asarray(5 + rng.standard_normal((2, nu)), jnp.float32)
+    Z = jnp.asarray(rng.standard_normal((E, N, 12)), jnp.float32)
+    goal, rho, sigma = jnp.zeros(12), jnp.full(12, 0.1), jnp.float32(0.5)
+    P_pinv = jnp.asarray(np.linalg.pinv(P), jnp.float32)
+    running = common.objective(U, Z, goal, rho, center, sigma, P_pinv)
+    each = [common.objective(U, Z[:, n], goal, rho, center, sigma, P_pinv) for n in range(N)]
+    prior = common.objective(U, jnp.broadcast_to(goal, (E, 12)), goal, rho, center, sigma,
+                             P_pinv)
+    np.testing.assert_allclose(running, sum(each) - (N - 1) * prior, rtol=1e-5)
+    per_period = common.objective(U, Z, jnp.broadcast_to(goal, (N, 12)), rho, center, sigma,
+                                  P_pinv)
+    np.testing.assert_array_equal(per_period, running)
+
+
+@pytest.mark.parametrize("controller", [MPPI, CEM])
+def test_knotted_baseline_applies_the_first_knot_and_shifts_its_plan(vehicle, controller):
+    """With 4 knots over the 4 periods the baselines plan (K, nu): the plant gets the plan's
+    first knot and the next centre is the plan a period on, its last knot held. On the
+    stand-in forecast (``standin.py``): this is the plan's bookkeeping, not the physics."""
+    params = controller.params_type(ensemble=E_TEST, knots=4, segment=1, cost="running",
+                                    noise_scale=30.0)
+    ctl = with_linear_forecast(controller)(vehicle, ForecastSpec(0.25, 4, 0.125), params)
+    state = ctl.init()
+    assert state.center.shape == (4, vehicle.nu)
+    qpos, qvel = np.zeros(vehicle.model.nq), np.zeros(vehicle.model.nv)
+    qpos[vehicle.qpos_adr + 3] = 1.0
+    goal = np.asarray(default_config("climb").waypoints[0])
+    ctrl, new, info = ctl.step(state, qpos, qvel, goal, jax.random.key(0))
+    assert ctrl.shape == (vehicle.nu,) and new.center.shape == (4, vehicle.nu)
+    assert np.all(np.isfinite(ctrl)) and np.abs(ctrl - vehicle.trim).max() > 0
+    # the shifted plan: knots 1..3 of the plan, then the last again; knot 0 was applied
+    np.testing.assert_array_equal(new.center[2], new.center[3])
+    ctrl2, _, _ = ctl.step(new, qpos, qvel, goal, jax.random.key(1))
+    assert np.all(np.isfinite(ctrl2)) and info.posterior_std.shape == (vehicle.nu,)
+
+
+def test_objective_trajectory_and_knots_are_the_sampling_controllers():
+    """The sampling baselines take a goal per period and knots; NMPC, which plans its own
+    commands on the host, refuses them in one line."""
+    for name in ("mppi", "ps", "cem"):
+        check_options(default_config("figure8").replace(controller=name))
+    with pytest.raises(UserError, match="are the sampling controllers'") as exc:
+        check_options(default_config("figure8").replace(controller="nmpc"))
+    assert "\n" not in str(exc.value)

@@ -1,6 +1,11 @@
 """The compiled EMPC cycle and its call (``cycle_call``): one compilation per configuration,
 the index folded in on the device, host values back, the diagnostic solved when read, the
-pinned transfers bit for bit."""
+pinned transfers bit for bit.
+
+What is checked here is the call around the cycle, so the cycle plans on the stand-in forecast
+(``standin.py``, the hover's double integrator): EMPC's own sample, update and selection, at a
+small fraction of the MJX forecast's compile. The MJX forecast and the closed loop on it are
+checked in test_forecast.py, test_closed_loop.py and the runs."""
 
 import jax
 import numpy as np
@@ -13,7 +18,10 @@ from empc_mj.model import analyse
 from empc_mj.runtime import RuntimeOptions
 from empc_mj.state import state_to_free_joint
 
+from standin import with_linear_forecast
+
 X0 = np.array([0.3, -0.2, 1.5, 0.2, -0.15, 0.7, 0.8, -0.4, 0.3, 0.3, -0.2, 0.25])  # tilted, moving
+EMPC = with_linear_forecast(C.EMPC)      # one class: one compile cache entry per configuration
 
 
 def test_empc_cycle_compiles_once(vehicle, caplog):
@@ -22,7 +30,7 @@ def test_empc_cycle_compiles_once(vehicle, caplog):
     same configuration shares it."""
     params = C.EMPCParams(ensemble=16)
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # the climb default
-    ctl = C.EMPC(vehicle, spec, params)
+    ctl = EMPC(vehicle, spec, params)
     st = ctl.init()
     rng = np.random.default_rng(3)
     qpos, qvel = state_to_free_joint(X0)
@@ -45,7 +53,7 @@ def test_empc_cycle_compiles_once(vehicle, caplog):
             sv = np.sqrt(np.clip(np.linalg.eigvalsh(G), 0, None))[::-1]
             assert isinstance(info.weakest_singular, float)
             assert info.weakest_singular == pytest.approx(sv[3], rel=1e-9) and sv[3] > 1.0
-        twin = C.EMPC(analyse(vehicle.path), spec, params)   # new Vehicle object
+        twin = EMPC(analyse(vehicle.path), spec, params)   # new Vehicle object
         twin.step(twin.init(), qpos, qvel, goal, jax.random.key(99))
         twin.step(st, qpos, qvel, goal, jax.random.key(100))
     assert twin._cycle is ctl._cycle
@@ -73,7 +81,7 @@ def test_cycle_folds_the_index_in_and_returns_host_values(vehicle):
     matrix are sums over 16 members of such values: a few ulps each relative to their size."""
     params = C.EMPCParams(ensemble=16)
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
-    ctl = C.EMPC(vehicle, spec, params)
+    ctl = EMPC(vehicle, spec, params)
     qpos, qvel = state_to_free_joint(X0)
     goal = np.zeros(12)
     goal[:3] = X0[:3] + 1.0
@@ -142,7 +150,7 @@ def test_the_diagnostic_is_solved_when_read_not_in_the_call(vehicle, monkeypatch
     monkeypatch.setattr(cycle_call, "weakest_singular",
                         lambda g, k: calls.append(k) or solve(g, k))
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)   # shares the compile above
-    ctl = C.EMPC(vehicle, spec, C.EMPCParams(ensemble=16))
+    ctl = EMPC(vehicle, spec, C.EMPCParams(ensemble=16))
     qpos, qvel = state_to_free_joint(X0)
     _, _, info = ctl.step(ctl.init(), qpos, qvel, np.zeros(12), jax.random.key(0))
     assert calls == [] and info.directions == vehicle.perturbation.shape[1]
@@ -176,7 +184,7 @@ def test_pinned_result_transfer_gives_the_same_cycle(vehicle, monkeypatch):
     kinds = {"pageable": RuntimeOptions(host_transfers="pageable"),
              "pinned": RuntimeOptions(host_transfers="pinned")}
     for kind, options in kinds.items():
-        ctl = C.EMPC(vehicle, spec, params, options)
+        ctl = EMPC(vehicle, spec, params, options)
         out[kind] = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(3), 2)
         # Later cycles with other inputs: the pinned input array, rewritten in place each call
         # (cycle_call.PinnedSlot), carries each cycle's own input.

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from empc_mj.baselines.mppi import MPPI, MPPIParams
 from empc_mj.controller import EMPC, EMPCParams
 from empc_mj.cycle_call import CycleInfo
 from empc_mj.forecast import ForecastSpec
@@ -16,18 +17,21 @@ from empc_mj.scenarios import default_config
 from empc_mj.simulate import simulate
 from empc_mj.state import state_to_free_joint
 
+from standin import with_linear_forecast
+
 SPEC = ForecastSpec(0.25, 4, 0.125)
 POISONED = (0, 5, 11)          # members whose forecast turns NaN, +inf, -inf
 
 
 def poisoned(controller_type):
-    """``controller_type`` whose forecasts of members ``POISONED`` are not finite."""
-    class Poisoned(controller_type):
+    """``controller_type`` on the stand-in forecast (``standin.py``: what is checked here is the
+    bookkeeping around the forecast) whose forecasts of members ``POISONED`` are not finite."""
+    class Poisoned(with_linear_forecast(controller_type)):
         def _shared(self):
             sh = super()._shared()
 
             def forecast(qpos, qvel, U, phys=None):
-                Z = sh.forecast(qpos, qvel, U, phys)                 # (E, periods + 1, 12)
+                Z = sh.forecast(qpos, qvel, U, phys)                 # (E, N, 12)
                 Z = Z.at[POISONED[0]].set(jnp.nan).at[POISONED[1], -1, 3].set(jnp.inf)
                 return Z.at[POISONED[2], :, 8].set(-jnp.inf)
             return dataclasses.replace(sh, forecast=forecast)
@@ -54,6 +58,18 @@ def test_poisoned_members_are_left_out_and_the_command_stays_finite(vehicle):
     assert np.all((ctrl >= vehicle.ctrl_lo) & (ctrl <= vehicle.ctrl_hi))
 
 
+def test_a_baseline_counts_its_lost_members_in_the_same_second_program(vehicle):
+    """MPPI gives a member whose cost is not finite zero weight by itself, so its everyday
+    command stays finite; but its forecast mean is not, and the second program counts the
+    members and takes the mean over the others, as EMPC's does."""
+    qpos, qvel, goal, key = start()
+    ctl = poisoned(MPPI)(vehicle, SPEC, MPPIParams(ensemble=16))
+    everyday = ctl._cycle(ctl.init(), qpos, qvel, goal, key)
+    assert np.all(np.isfinite(everyday[0])) and not np.all(np.isfinite(everyday[2].forecast_mean))
+    ctrl, state, info = ctl.step(ctl.init(), qpos, qvel, goal, key)
+    np.testing.assert_array_equal(ctrl, everyday[0])       # the same weights: the same command
+    assert info.dropped_members == len(POISONED) and np.all(np.isfinite(info.forecast_mean))
+
 
 class HalfLost:
     """A controller whose forecasts fail for more than half its members from cycle 3 on."""
@@ -78,17 +94,3 @@ def test_a_run_stops_as_diverged_when_most_members_are_lost(vehicle):
     result = simulate(config, vehicle=vehicle, controller=HalfLost(vehicle))
     assert result.status == "diverged" and "6 of 10 forecasts were not finite" in result.message
     assert list(result.trajectory.dropped_members) == [1, 1, 1]   # the rows before the stop
-
-
-def test_a_horizon_too_long_for_its_step_stops_the_run_with_its_reason(vehicle):
-    """One RK6 step over a 100 s horizon from a wide spread: every member's forecast overflows,
-    and the run says so rather than flying a NaN. A baseline (MPPI, which gives such members
-    zero weight by itself) counts them in the same second program as EMPC."""
-    config = dataclasses.replace(default_config("climb"), duration=1.0, ensemble=16,
-                                 controller="mppi",
-                                 sigma0=3.0, horizon_steps=400, forecast_max_dt=100.0,
-                                 forecast_integrator="rk6", record=False,
-                                 figures=False).validated()
-    result = simulate(config, vehicle=vehicle)
-    assert result.status == "diverged", result.message
-    assert "16 of 16 forecasts were not finite at t = 0.000 s" in result.message

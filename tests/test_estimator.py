@@ -425,3 +425,43 @@ def test_identical_twin_learns_the_parameter(vehicle, step, case):
     assert np.all(np.abs(mean - truth) <= np.minimum(twin["tol"], 3 * std))
     assert lo <= np.mean(nis) <= hi
     assert err <= 3 * r[0]
+
+
+def test_the_filter_forecasts_with_the_command_flown_not_the_next_plan(vehicle, monkeypatch):
+    """With control knots the controller's next centre is its plan shifted a period, not the
+    command the plant flew; the filter's forecast takes the flown one (``applied``). The cycle
+    runs eagerly here, on a fake controller and a recording forecast (nothing compiles)."""
+    from empc_mj import estimating
+    from empc_mj.controller_base import ControllerState
+    from empc_mj.cycle_call import CycleInfo
+    from empc_mj.estimation_settings import EstimationSettings
+    from empc_mj.scenarios import default_config
+    config = default_config("climb").replace(estimator="enkf", obs_noise=1e-3)
+    settings = EstimationSettings.from_config(config)
+    trim = np.asarray(vehicle.trim, np.float32)
+    flown = []
+
+    def recording(state, ctrl, key, step, params, period):
+        flown.append(np.asarray(ctrl))
+        return state
+
+    def controller(state, qpos, qvel, goal, key, phys):     # a plan of 4 knots
+        plan = state.center + 0.1
+        shifted = np.concatenate([plan[1:], plan[-1:]]) + 1.0
+        return plan[0], ControllerState(shifted, state.sigma), CycleInfo(
+            posterior_std=np.zeros(4), prior_sigma=0.01, forecast_pos=np.zeros((1, 3)),
+            forecast_mean=np.zeros(12), spread_gram=np.eye(12))
+    monkeypatch.setattr(estimating, "forecast", recording)
+    cycle = estimating.estimating_cycle(controller, vehicle, settings, 0.25, 0.125, "rk4", 8)
+    state = estimating.initial_state(ControllerState(np.tile(trim, (4, 1)), np.float32(0.01)),
+                                     settings, 8)
+    hover = state_to_free_joint(np.r_[0.0, 0, 1, np.zeros(9)])
+    qpos, qvel = (a.astype(np.float32) for a in hover)
+    applied = []
+    for k in range(3):
+        ctrl, state, _ = cycle(state, qpos, qvel, np.zeros(12), jax.random.key(k))
+        applied.append(np.asarray(ctrl))
+    np.testing.assert_array_equal(flown[0], trim)               # the trim before the first
+    for got, want in zip(flown[1:], applied[:-1]):
+        assert got.shape == (vehicle.nu,)
+        np.testing.assert_array_equal(got, want)

@@ -58,11 +58,17 @@ def case(vehicle, forecast_spec, forecast):
 
 
 def test_rk4_forecast_matches_c_mj_step(vehicle, case, rk4_forecast):
-    """Default integrator, 0.05 s grid: every per-period state of every member within 1e-5
-    relative of C MuJoCo's RK4 (both fourth order; float32 round-off dominates, ~1e-6)."""
-    out = np.asarray(rk4_forecast[0.05](case["qpos"], case["qvel"], case["U"]))
-    err = rel_err(out, case["c_step"])
-    print(f"RK4 forecast (float32) vs C mj_step at dt 0.05: max rel err {err.max():.2e}")
+    """The default forecast (RK4 at 0.125 s) against C MuJoCo's RK4 ``mj_step`` on the same
+    grid: every per-period state of every member within 1e-5 relative (both fourth order, the
+    same scheme; float32 round-off dominates, ~1e-6)."""
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
+    model = forecast_model(vehicle, spec)
+    assert model.opt.timestep == spec.dt == 0.125 and spec.substeps == 2
+    c_step = rollout(model, case["qpos"], case["qvel"], case["U"], spec.substeps, spec.periods,
+                     mujoco.mj_step)
+    out = np.asarray(rk4_forecast[0.125](case["qpos"], case["qvel"], case["U"]))
+    err = rel_err(out, c_step)
+    print(f"RK4 forecast (float32) vs C mj_step at dt 0.125: max rel err {err.max():.2e}")
     assert err.max() <= 1e-5
 
 
@@ -118,64 +124,57 @@ def test_forecast_grid_cost(vehicle, case):
 
 
 def test_cpu_stage_loop_forecast_equals_unrolled(vehicle, case, rk4_forecast, monkeypatch):
-    """For ``STAGE_LOOP_MIN_E`` to ``STAGE_LOOP_MAX_E`` members the CPU forecast loops over the
-    RK4 stages; forced on for E = 8 (below the range: the shared forecast unrolls them), it
-    equals the unrolled stages to float32 round-off over the 1 s horizon."""
+    """Up to ``STAGE_LOOP_MAX_E`` members the CPU forecast loops over the RK4 stages (the shared
+    forecast does); with them unrolled (as on a GPU, or above the bound) it is the same to
+    float32 round-off over the 1 s horizon."""
     import empc_mj.forecast as F
     from empc_mj.runtime import jit
     spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
-    assert E < F.STAGE_LOOP_MIN_E
     args = (case["qpos"], case["qvel"], case["U"])
-    unrolled = np.asarray(rk4_forecast[0.125](*args))
-    monkeypatch.setattr(F, "STAGE_LOOP_MIN_E", 1)
-    looped = np.asarray(jit(make_forecast(vehicle, spec))(*args))
+    looped = np.asarray(rk4_forecast[0.125](*args))
+    monkeypatch.setattr(F, "STAGE_LOOP_MAX_E", 0)
+    unrolled = np.asarray(jit(make_forecast(vehicle, spec))(*args))
     np.testing.assert_allclose(looped, unrolled, rtol=1e-5, atol=1e-5)
 
 
 def test_cpu_stage_loop_is_chosen_by_ensemble_size(vehicle, monkeypatch):
-    """The CPU forecast loops over the RK4 stages exactly for ``STAGE_LOOP_MIN_E <= E <=
-    STAGE_LOOP_MAX_E`` (``loops_stages``, a choice of speed alone), and the forecast passes that
-    choice to ``rk_step``: checked at trace time on each side of the lower bound (nothing
-    compiles)."""
+    """The CPU forecast loops over the RK4 stages exactly for ``E <= STAGE_LOOP_MAX_E``
+    (``loops_stages``, a choice of speed alone), and the forecast passes that choice to
+    ``rk_step``: checked at trace time on each side of the bound (nothing compiles, and the
+    trace stops at the first step)."""
     import empc_mj.forecast as F
-    lo, hi = F.STAGE_LOOP_MIN_E, F.STAGE_LOOP_MAX_E
-    assert [F.loops_stages(n) for n in (lo - 1, lo, hi, hi + 1)] == [False, True, True, False]
-    seen, real = [], F.rk_step
+    hi = F.STAGE_LOOP_MAX_E
+    assert [F.loops_stages(n) for n in (1, hi, hi + 1)] == [True, True, False]
+    seen = []
+
+    class Seen(Exception):
+        pass
 
     def recording(qacc, layout, data, dt, loop_stages=False, method="rk4"):
         seen.append(loop_stages)
-        return real(qacc, layout, data, dt, loop_stages, method)
+        raise Seen
     monkeypatch.setattr(F, "rk_step", recording)
     forecast = make_forecast(vehicle, ForecastSpec(control_period=0.25, periods=4, max_dt=0.125))
     qpos, qvel = state_to_free_joint(X0)
-    for members in (lo - 1, lo):
+    for members in (hi, hi + 1):
         seen.clear()
-        jax.eval_shape(forecast, qpos, qvel, np.zeros((members, vehicle.nu)))
-        assert seen and set(seen) == {F.loops_stages(members)}, members
+        with pytest.raises(Seen):
+            jax.eval_shape(forecast, qpos, qvel, np.zeros((members, vehicle.nu)))
+        assert seen == [F.loops_stages(members)], members
 
 
-def test_cpu_batched_forecast_equals_vmap(vehicle, case, rk4_forecast, monkeypatch):
-    """Above ``CPU_BATCH`` members the CPU forecast runs in batches (lax.map); with a batch of 3
-    for E = 8 (a remainder included) it equals the single vmapped batch (the shared forecast)
-    to float32 round-off."""
-    import empc_mj.forecast as F
-    from empc_mj.runtime import jit
-    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
-    assert E <= F.CPU_BATCH
-    args = (case["qpos"], case["qvel"], case["U"])
-    whole = np.asarray(rk4_forecast[0.125](*args))
-    monkeypatch.setattr(F, "CPU_BATCH", 3)
-    batched = np.asarray(jit(make_forecast(vehicle, spec))(*args))
-    np.testing.assert_allclose(batched, whole, rtol=1e-6, atol=1e-6)
-
-
-def test_members_split_over_cpu_devices_equal_one_device(vehicle, case, rk4_forecast):
+def test_members_split_over_cpu_devices_and_batched_equal_one_device(vehicle, case,
+                                                                     rk4_forecast, monkeypatch):
     """On the CPU the forecast splits its members over the host's cores as JAX devices
     (``runtime.use_cpu_cores``, which conftest calls as the command line does; at least two
-    here) in equal shares, padded. The eight reference members, placed first (on the first
-    device) and last (on the last, beside the padding), come out as the one-device forecast of
-    them alone (``rk4_forecast``) to float32 round-off: 1e-5 relative, as the stage loop's.
-    Below MIN_MEMBERS_PER_DEVICE members a device, one device runs all."""
+    here) in equal shares, padded, and above ``CPU_BATCH`` members a device runs its share in
+    batches (lax.map). With ``CPU_BATCH`` = 20, 99 members go as two shares of 50 (one padded),
+    each in batches of 20, 20 and 10. The eight reference members, placed first (on the first
+    device, the first batch) and last (on the last, in the remainder beside the padding), come
+    out as the one-device, one-batch forecast of them alone (``rk4_forecast``) to float32
+    round-off: 1e-5 relative, as the stage loop's. Below MIN_MEMBERS_PER_DEVICE members a
+    device, one device runs all."""
+    import empc_mj.forecast as F
     from empc_mj import runtime
     n = len(jax.devices())
     assert n >= 2 and jax.default_backend() == "cpu"
@@ -185,6 +184,7 @@ def test_members_split_over_cpu_devices_equal_one_device(vehicle, case, rk4_fore
     filler = vehicle.trim + 0.5 * np.random.default_rng(4).standard_normal(
         (E_split - 2 * E, vehicle.nu))
     U = np.concatenate([case["U"], filler, case["U"]])
+    monkeypatch.setattr(F, "CPU_BATCH", 20)
     split = runtime.jit(make_forecast(vehicle, spec))(case["qpos"], case["qvel"], U)
     assert split.shape == (E_split, 4, 12) and len(split.sharding.device_set) == n
     assert split.sharding.is_fully_replicated      # gathered once, for the update on each device
@@ -197,8 +197,8 @@ def test_members_split_over_cpu_devices_equal_one_device(vehicle, case, rk4_fore
 def test_forecast_unrolled_loop_gives_the_reference_result(vehicle, case, rk4_forecast):
     """The forecast's loop unrolled two periods at a time (``ForecastSpec.unroll``) against the
     default forecast: every per-period state within 1e-5 relative (float32 round-off, ~1e-6).
-    (The lean dynamics are checked against ``mjx.forward`` in test_integrate.py, and the tuned
-    XLA options by every comparison with C MuJoCo here.)"""
+    (The lean dynamics are checked against C MuJoCo's ``mj_forward`` in test_integrate.py,
+    and the tuned XLA options by every comparison with C MuJoCo here.)"""
     from empc_mj.runtime import jit
     ref = np.asarray(rk4_forecast[0.125](case["qpos"], case["qvel"], case["U"]))
     short = ForecastSpec(0.25, 2, 0.125, unroll=2)

@@ -1,6 +1,6 @@
 """The forecast's RK4 (integrate.py) on a model with free, ball and hinge joints, against C
-MuJoCo's RK4 (``mj_step``) on the same grid; the forecast's dynamics (dynamics.py) against
-``mjx.forward``."""
+MuJoCo's RK4 (``mj_step``) on the same grid; the forecast's dynamics (dynamics.py) against C
+MuJoCo's ``mj_forward``, and against ``mjx.forward`` where constraints make it fall back."""
 
 import contextlib
 import functools
@@ -61,7 +61,7 @@ def test_quat_rate_matches_mujoco_integration():
 def chain():
     """The free/hinge/ball chain: (MjModel, mjx model, joint layout, jitted step ``step(dx, h,
     method)``), shared by the tests below so that each scheme compiles once. The stages run as
-    a loop, as the CPU forecast runs them for E in [100, 2048]; the unrolled stages equal the
+    a loop, as the CPU forecast runs them up to 2048 members; the unrolled stages equal the
     loop to round-off (test_forecast.py) and meet the plant (test_forecast_grid.py)."""
     m = mujoco.MjModel.from_xml_string(XML)
     mx, layout = mjx.put_model(m), JointLayout(m)
@@ -178,13 +178,26 @@ def _random_data(m, seed):
     return d
 
 
+def _c_qacc(m, ds, qfrc=None, xfrc=None):
+    """C MuJoCo's ``mj_forward`` qacc (float64) at each state, with the applied forces given."""
+    out = []
+    for i, d in enumerate(ds):
+        d.qfrc_applied[:] = 0 if qfrc is None else qfrc[i]
+        d.xfrc_applied[:] = 0 if xfrc is None else xfrc[i]
+        mujoco.mj_forward(m, d)
+        out.append(d.qacc.copy())
+    return np.array(out)
+
+
 @pytest.mark.parametrize("path", MODELS + ["free-ball-hinge"], ids=lambda p: getattr(p, "stem", p))
-def test_smooth_qacc_matches_mjx_forward(path):
-    """``smooth_qacc`` (MJX's smooth pipeline + unrolled solve) against ``mjx.forward``'s qacc,
-    both float32, on shipped models (site rotors, one-site thrust and moments, fluid drag) and on
-    a free/hinge/ball chain with joint damping (passive forces), at 4 random states and commands
-    with random applied forces (qfrc_applied, xfrc_applied): within 1e-5 relative to max |qacc|
-    (measured ~1e-7). ``applied=False`` is checked on the quadrotor's states without them."""
+def test_smooth_qacc_matches_c_mj_forward(path):
+    """``smooth_qacc`` (MJX's smooth pipeline + unrolled solve, float32) against C MuJoCo's
+    ``mj_forward`` qacc (float64), on shipped models (site rotors, one-site thrust and moments,
+    fluid drag) and on a free/hinge/ball chain with joint damping (passive forces), at 4 random
+    states and commands with random applied forces (qfrc_applied, xfrc_applied): within 1e-5
+    relative to max |qacc| (float32 through the mass matrix's solve; measured 1.8e-7 to
+    1.5e-6, the chain's the largest). ``applied=False`` is checked on the quadrotor's states
+    without them."""
     m = (mujoco.MjModel.from_xml_string(XML) if path == "free-ball-hinge"
          else mujoco.MjModel.from_xml_path(str(path)))
     if m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST:
@@ -193,26 +206,26 @@ def test_smooth_qacc_matches_mjx_forward(path):
     assert not has_constraints(mx)
     rng = np.random.default_rng(0)
     ds = [_random_data(m, seed) for seed in range(4)]
+    qfrc, xfrc = rng.standard_normal((4, m.nv)), rng.standard_normal((4, m.nbody, 6))
     stack = lambda xs: np.stack(xs).astype(np.float32)   # noqa: E731
     free = mjx.make_data(mx)
     free = jax.vmap(lambda q, v, u: free.replace(qpos=q, qvel=v, ctrl=u))(
         stack([d.qpos for d in ds]), stack([d.qvel for d in ds]), stack([d.ctrl for d in ds]))
-    pushed = free.replace(qfrc_applied=stack(rng.standard_normal((4, m.nv))),
-                          xfrc_applied=stack(rng.standard_normal((4, m.nbody, 6))))
-    forward = jax.jit(jax.vmap(lambda dd: mjx.forward(mx, dd).qacc))
+    pushed = free.replace(qfrc_applied=stack(qfrc), xfrc_applied=stack(xfrc))
     # the default forecast has no applied forces (the estimator's wrench brings them): that
-    # variant once, on the paper's quadrotor, so that each model compiles two programs
-    cases = ((pushed, True), (free, False)) if getattr(path, "stem", "") == "quadrotor" else \
-        ((pushed, True),)
-    for dx, applied in cases:
-        ref = np.asarray(forward(dx))
+    # variant once, on the paper's quadrotor
+    cases = [(pushed, True, _c_qacc(m, ds, qfrc, xfrc))]
+    if getattr(path, "stem", "") == "quadrotor":
+        cases.append((free, False, _c_qacc(m, ds)))
+    for dx, applied, ref in cases:
         got = np.asarray(jax.jit(jax.vmap(lambda dd: smooth_qacc(mx, dd, applied)))(dx))
         np.testing.assert_allclose(got, ref, atol=1e-5 * np.abs(ref).max())
 
 
 def test_make_qacc_falls_back_to_mjx_forward_with_constraints():
-    """A model with contact rows (a floor, contacts on) takes ``mjx.forward`` unchanged: in
-    contact its qacc includes the constraint forces and equals mjx.forward's exactly."""
+    """A model with contact rows (a floor, contacts on) takes ``mjx.forward`` unchanged: the
+    traced computation is ``mjx.forward``'s qacc, op for op (nothing compiles), which in
+    contact includes the constraint forces (C MuJoCo's: the floor pushes the sphere up)."""
     m = mujoco.MjModel.from_xml_string("""
     <mujoco><option timestep="0.005"/>
       <worldbody><geom type="plane" size="5 5 0.1"/>
@@ -221,7 +234,9 @@ def test_make_qacc_falls_back_to_mjx_forward_with_constraints():
     mx = mjx.put_model(m)
     assert has_constraints(mx)
     dx = mjx.make_data(mx).replace(qpos=np.asarray(m.qpos0, np.float32))
-    ref = np.asarray(jax.jit(mjx.forward)(mx, dx).qacc)
-    got = np.asarray(jax.jit(make_qacc(mx))(dx))
-    assert ref[2] > 0                          # the floor pushes the sphere up
-    np.testing.assert_array_equal(got, ref)
+    ref = jax.make_jaxpr(lambda d: mjx.forward(mx, d).qacc)(dx)
+    got = jax.make_jaxpr(make_qacc(mx))(dx)
+    assert str(got) == str(ref)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    assert d.qacc[2] > 0 and d.ncon > 0

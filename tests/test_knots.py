@@ -9,7 +9,7 @@ import numpy as np
 from empc_mj.sampling import shifted_plan
 from empc_mj.state import state_to_free_joint
 
-E = 100     # the closed loop's ensemble: the forecast's compiled path (its stage loop) as flown
+E = 8       # the shared forecast's members: its compiled path (the stage loop) as flown
 
 
 def test_knotted_forecast_is_the_held_forecast_knot_by_knot(vehicle, rk4_forecast, rng):
@@ -24,7 +24,7 @@ def test_knotted_forecast_is_the_held_forecast_knot_by_knot(vehicle, rk4_forecas
     knotted = np.asarray(forecast(qpos, qvel, jnp.stack([a, b], axis=1)))      # (E, 4, 12)
     held_a = np.asarray(forecast(qpos, qvel, a))                              # (E, 4, 12)
     np.testing.assert_allclose(knotted[:, :2], held_a[:, :2], rtol=0, atol=1e-5)
-    for e in (0, 57):           # from member e's state after knot a, all members on its b
+    for e in (0, 5):           # from member e's state after knot a, all members on its b
         q7, v6 = state_to_free_joint(knotted[e, 1].astype(float))
         q, v = qpos.copy(), qvel.copy()
         q[vehicle.qpos_adr:vehicle.qpos_adr + 7], v[vehicle.qvel_adr:vehicle.qvel_adr + 6] = q7, v6

@@ -1,9 +1,9 @@
 """Nothing lost: termination signals, a hard kill, memory that cannot fit, the recording's cost,
 and two runs started in the same second.
 
-The signal tests fly a real ``empc-mj run`` in a subprocess (waypoints at E = 16) and stop it
-once its first rows are in the run folder; the others run in-process on Experiment 1's short
-E = 16 cycle that the other tests compile too.
+The signal tests fly a real ``empc-mj run`` in a subprocess and stop it once its first rows are
+in the run folder; the others run in-process. All fly Experiment 1's E = 16 cycle, which the
+other tests compile too (a subprocess loads it from the session's compilation cache).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ SHORT = ["--ensemble", "16", "-q"]
 
 
 def start_run(out: Path, *extra) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "empc_mj.cli", "run", "waypoints", *SHORT,
+    return subprocess.Popen([sys.executable, "-m", "empc_mj.cli", "run", "climb", *SHORT,
                              "--duration", "1000", "--out", str(out), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -87,8 +87,8 @@ def test_sigterm_writes_every_output_and_exits_143(stopped_runs):
     assert m["status"] == "interrupted" and "SIGTERM" in m["stopped"]
     with np.load(out / "trajectory.npz") as f:
         K = len(f["t"])
-        assert 0 < K < 8000 and m["cycles"] == K     # stopped in flight: 1000 s are 8000 cycles
-        np.testing.assert_allclose(f["t"], 0.125 * np.arange(K))
+        assert 0 < K < 4000 and m["cycles"] == K     # stopped in flight: 1000 s are 4000 cycles
+        np.testing.assert_allclose(f["t"], 0.25 * np.arange(K))
         assert all(len(f[k]) == K for k in f.files)
     assert len(list((out / "figures").glob("*.png"))) == 4
     assert not (out / "rows").exists()               # trajectory.npz took the parts' place
@@ -148,7 +148,7 @@ def test_sigkill_leaves_rows_the_figures_and_a_readable_recording(stopped_runs, 
     rows = read_parts(out)
     K = len(rows.t)
     assert K > 0 and rows.state.shape == (K, 12) and rows.ctrl.shape == (K, 4)
-    np.testing.assert_allclose(rows.t, 0.125 * np.arange(K))   # no cycle lost between parts
+    np.testing.assert_allclose(rows.t, 0.25 * np.arange(K))    # no cycle lost between parts
     assert np.all(np.isfinite(rows.weakest_singular))
     traj, note = load_run(out)
     assert note.startswith("unfinished") and len(traj.t) == K

@@ -32,7 +32,21 @@ SWEEP = ["sweep", "--scenarios", "climb", "--controllers", "empc", "--seeds", "1
 
 
 @pytest.fixture(scope="module")
-def engine():
+def alone(tmp_path_factory):
+    """The grid's flown rows as ``empc-mj run`` alone in this process, {mass: run folder}. Flown
+    first: the cycle they compile goes to the session's compilation cache, where the Ray
+    workers find it (they trace it, and load rather than compile it)."""
+    base, folders = tmp_path_factory.mktemp("alone"), {}
+    for mass in (1.0, 1.2):
+        folders[mass] = base / f"alone-{mass}"
+        assert main(["run", "climb", "--duration", "1.5", "-E", "16", "--no-record",
+                     "--no-figures", "-q", "--set", f"plant_scale={json.dumps({'mass': mass})}",
+                     "--out", str(folders[mass])]) == 0
+    return folders
+
+
+@pytest.fixture(scope="module")
+def engine(alone):
     """One local Ray for the module; the commands below find it started and leave it up."""
     with RayEngine(workers=2) as started:
         yield started
@@ -80,21 +94,17 @@ def test_failed_task_is_reported_and_the_others_finish(sweep_dir):
     assert "## Failed runs" in table and table.count("rotor_failure.rotor 9") == 2
 
 
-def test_rows_equal_the_same_run_alone(sweep_dir, tmp_path):
+def test_rows_equal_the_same_run_alone(sweep_dir, alone):
     for row in _rows(sweep_dir):
         if row["status"] != "ok":
             continue
-        alone = tmp_path / f"alone-{row['plant_scale.mass']}"
-        mass = json.dumps({"mass": row["plant_scale.mass"]})
-        assert main(["run", "climb", "--duration", "1.5", "-E", "16", "--no-record",
-                     "--no-figures", "-q", "--set", f"plant_scale={mass}",
-                     "--out", str(alone)]) == 0
+        folder = alone[row["plant_scale.mass"]]
         run_dir = sweep_dir / row["run_dir"]
         config = json.loads((run_dir / "config.json").read_text())
-        expected = json.loads((alone / "config.json").read_text())
+        expected = json.loads((folder / "config.json").read_text())
         config.pop("_provenance"), expected.pop("_provenance")
         assert config == expected
-        metrics = json.loads((alone / "metrics.json").read_text())
+        metrics = json.loads((folder / "metrics.json").read_text())
         assert _deterministic(row["metrics"]) == _deterministic(metrics)
 
 

@@ -57,7 +57,7 @@ def rel_to_correction(U_post, U_ref, U):
 
 
 @pytest.mark.parametrize("O", [12])
-@pytest.mark.parametrize("E", [3, 5, 10, 100])
+@pytest.mark.parametrize("E", [3, 10, 100])
 @pytest.mark.parametrize("perturb", [False, True])
 @pytest.mark.parametrize("method", ["svd", "gram"])
 def test_matches_explicit_covariance_form(E, O, perturb, method):

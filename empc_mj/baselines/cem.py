@@ -42,10 +42,10 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from ..controller_base import (SamplingController, cycle_info, fraction, next_state, option,
-                               positive_int, positive_number)
+from ..controller_base import (SamplingController, cycle_info, fraction, option, positive_int,
+                               positive_number)
 from ..errors import UserError
-from .common import SamplerParams, objective
+from .common import SamplerParams, next_plan_state, objective, scored_forecast
 
 
 @dataclass(frozen=True)
@@ -88,18 +88,19 @@ class CEM(SamplingController):
         sizes = p.sizes
         k = sh.P.shape[1]
 
-        def to_ctrl(center, sigma, eps):
+        def to_ctrl(center, sigma, eps):          # (..., [K,] k) -> (..., [K,] nu)
             return jnp.clip(center + sigma * eps @ sh.P.T, sh.lo, sh.hi)
 
         def cycle(state, qpos, qvel, goal, key, phys=None):
-            c, s = state.center, state.sigma
-            goal = jnp.asarray(goal, c.dtype)
+            c, s = state.center, state.sigma            # c (nu,), or (K, nu) with knots
+            shape = (*c.shape[:-1], k)                  # each member's eps: ([K,] k)
 
             def iteration(m, sd, kk, n):
-                eps = m + sd * jax.random.normal(kk, (n, k), c.dtype)
+                eps = m + sd * jax.random.normal(kk, (n, *shape), c.dtype)
                 U = to_ctrl(c, s, eps)
-                Z = sh.forecast(qpos, qvel, U, phys)[:, -1, :]            # (n, 12)
-                J = objective(U, Z, goal, sh.rho, c, s, sh.P_pinv)
+                Z_all = sh.forecast(qpos, qvel, U, phys)                   # (n, N, 12)
+                Z = Z_all[:, -1, :]                                        # (n, 12)
+                J = objective(U, *scored_forecast(p, Z_all, goal), sh.rho, c, s, sh.P_pinv)
                 m, sd, idx = refit(eps, J, p.elites(n), p.std_min)
                 return (m, sd), (U[idx], Z)
 
@@ -107,7 +108,7 @@ class CEM(SamplingController):
                 return iteration(*carry, kk, sizes[-1])
 
             keys = jax.random.split(key, p.iterations)
-            carry = (jnp.zeros(k, c.dtype), jnp.full(k, p.noise_scale, c.dtype))
+            carry = (jnp.zeros(shape, c.dtype), jnp.full(shape, p.noise_scale, c.dtype))
             if sizes[0] == sizes[-1]:           # equal shares: one scan, one compiled forecast
                 carry, (U_elites, Zs) = jax.lax.scan(body, carry, keys)
                 Z_prior, U_elite = Zs[0], U_elites[-1]
@@ -119,10 +120,11 @@ class CEM(SamplingController):
                     carry, (U_elites, Zs) = jax.lax.scan(body, carry, keys[1:])
                     U_elite = U_elites[-1]
                     Z_all = jnp.concatenate([Z_prior, Zs.reshape(-1, Zs.shape[-1])], axis=0)
-            ctrl = to_ctrl(c, s, carry[0])
-            post_std = jnp.std(U_elite, axis=0, ddof=1)
+            plan = to_ctrl(c, s, carry[0])                                   # ([K,] nu)
+            ctrl, post_std, new_state = next_plan_state(p, state, plan,
+                                                        jnp.std(U_elite, axis=0, ddof=1), sh.P)
             info = cycle_info(post_std, s, Z_all, Z_prior, sh.rho,
                               count_dropped=p.drop_non_finite)
-            return ctrl, next_state(p.spread, state, ctrl, post_std, sh.P), info
+            return ctrl, new_state, info
 
         return cycle

@@ -2,18 +2,29 @@
 
 * The forecast, the state and the interface: the controllers' scaffold
   (``controller_base.SamplingController``), with the run's ``ForecastSpec`` (same MJX model,
-  grid and horizon); each member's command is held over the horizon, as in the paper.
-* The first guess: ``sampling.sample_prior`` with the vehicle's perturbation basis P and the
-  spread rule's sigma, centred on the previously applied command (the trim on the first cycle).
+  grid and horizon).
+* The plan: ``knots`` piecewise-constant commands over the horizon (``sampling.sample_knots``),
+  the plant getting the chosen plan's first and the next cycle's first guess centred on that plan
+  shifted by one period (``sampling.shifted_plan``), as MuJoCo MPC's and hydrax's samplers warm
+  start their splines; ``knots = 1`` holds one command over the horizon, as the paper's EMPC.
+* The first guess: ``sampling.sample_prior`` (or ``sample_knots``) with the vehicle's
+  perturbation basis P and the spread rule's sigma, centred on the last plan (the trim on the
+  first cycle).
 * The objective: EMPC's own performance index (``update.empc_update``'s docstring),
 
       J(u) = 1/2 ||z - z_hat_N(u)||^2_{C_zz^-1} + 1/2 ||u - u_bar||^2_{C_uu^-1},
+
+  or, with ``cost = "running"`` (and always with ``objective: trajectory``, whose goal is one
+  reference state per period), the first term summed over every period's forecast state,
+  1/2 sum_n ||z_n - z_hat_n(u)||^2_{C_zz^-1}: the running cost of MuJoCo MPC's and hydrax's
+  samplers, which knots need (a terminal cost alone lets the later knots undo any first one),
 
   with C_zz = diag(rho^2) (angle errors wrapped to (-pi, pi]), u_bar the prior mean (the centre)
   and C_uu = sigma^2 P P^T the prior covariance. P is (nu, 4): for more than four actuators
   C_uu is rank-deficient and its pseudo-inverse is used,
   (u - u_bar)^T C_uu^+ (u - u_bar) = ||P^+ (u - u_bar)||^2 / sigma^2, which for an unclipped
-  sample u = u_bar + sigma P eps is exactly ||eps||^2 (``objective``).
+  sample u = u_bar + sigma P eps is exactly ||eps||^2 (``objective``); with knots the prior
+  term sums over them (each knot is an independent draw).
 
 A baseline's hyper-parameters are the ``option`` fields of its params class, set from
 ``RunConfig.controller_options`` (``ControllerParams.from_config``).
@@ -21,12 +32,15 @@ A baseline's hyper-parameters are the ``option`` fields of its params class, set
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import jax.numpy as jnp
 
-from ..controller_base import ControllerParams, cycle_info, next_state, option, positive_number
-from ..sampling import sample_prior
+from ..controller_base import (ControllerParams, ControllerState, cycle_info, one_of, option,
+                               positive_int, positive_number)
+from ..errors import UserError
+from ..sampling import sample_knots, sample_prior, shifted_plan
 from ..state import ANGLE_MASK, wrap_error
 
 
@@ -41,45 +55,98 @@ class SamplerParams(ControllerParams):
     follow in its subclass."""
 
     noise_scale: float = noise_scale_option()   # sampling spread in units of the prior sigma
+    knots: int = option(1, positive_int, "piecewise-constant commands over the horizon, warm "
+                        "started by the last plan shifted a period (1: one held command); "
+                        "must divide horizon_steps")
+    cost: str = option("terminal", one_of("terminal", "running"),
+                       "the goal's error at the horizon's end, or summed over every period")
+    segment: int = 1                            # control periods per knot (from the config)
+    per_period_goal: bool = False               # objective trajectory: a goal per period
+
+    @classmethod
+    def config_defaults(cls, config) -> dict:
+        return {"knots": config.control_knots} if config.control_knots > 1 else {}
+
+    @classmethod
+    def from_config(cls, config) -> "SamplerParams":
+        from ..forecast import ForecastSpec
+        params = super().from_config(config)
+        K, N = params.knots, config.horizon_steps
+        step = ForecastSpec(config.control_period, N, config.forecast_max_dt).periods_per_step
+        if N % K or (N // K) % step:
+            raise UserError(f"invalid configuration: controller_options {config.controller}."
+                            f"knots must divide horizon_steps ({N}) into segments of whole "
+                            f"forecast steps, got {K}")
+        return dataclasses.replace(params, segment=N // K,
+                                   per_period_goal=config.objective == "trajectory")
 
 
 def objective(U, Z_hat, goal, rho, center, sigma, P_pinv, angle_mask=ANGLE_MASK):
     """EMPC's performance index per member, J (E,) (see the module docstring).
 
-    U (E, nu) commands, Z_hat (E, 12) terminal forecasts, goal (12,), rho (12,), center (nu,)
-    the prior mean, sigma () the prior spread, P_pinv (k, nu) the pseudo-inverse of the basis.
-    A member whose forecast or cost is not finite gets J = +inf (never selected, zero weight).
+    U (E, nu) commands, or (E, K, nu) knots; Z_hat (E, 12) terminal forecasts, or (E, N, 12)
+    every period's (a running cost); goal (12,), or (N, 12) one per period; rho (12,), center
+    (nu,) or (K, nu) the prior mean, sigma () the prior spread, P_pinv (k, nu) the
+    pseudo-inverse of the basis. A member whose forecast or cost is not finite gets J = +inf
+    (never selected, zero weight).
     """
-    D = wrap_error(Z_hat - goal, jnp.asarray(angle_mask)) / rho          # (E, 12) whitened
-    eps = (U - center) @ P_pinv.T / sigma                                 # (E, k)
+    D = wrap_error(Z_hat - goal, jnp.asarray(angle_mask)) / rho          # (E, [N,] 12) whitened
+    D = D.reshape(U.shape[0], -1)
+    eps = ((U - center) @ P_pinv.T / sigma).reshape(U.shape[0], -1)       # (E, K k)
     J = 0.5 * jnp.sum(D * D, axis=1) + 0.5 * jnp.sum(eps * eps, axis=1)
     return jnp.where(jnp.isfinite(J), J, jnp.inf)
 
 
 def sample_ensemble(key, center, sigma, P, E, lo, hi, nominal: bool, noise_scale: float = 1.0):
-    """The first guess (``sampling.sample_prior`` at ``noise_scale`` times the prior sigma; 1 is
-    EMPC's own draw); with ``nominal`` member 0 is the centre itself (predictive sampling's
-    unperturbed candidate)."""
-    U = sample_prior(key, center, noise_scale * sigma, P, E, lo, hi)
+    """The first guess (``sampling.sample_prior``, or ``sample_knots`` for a centre (K, nu), at
+    ``noise_scale`` times the prior sigma; 1 is EMPC's own draw): (E, nu) or (E, K, nu); with
+    ``nominal`` member 0 is the centre itself (predictive sampling's unperturbed candidate)."""
+    sample = sample_knots if center.ndim == 2 else sample_prior
+    U = sample(key, center, noise_scale * sigma, P, E, lo, hi)
     if nominal:
         U = U.at[0].set(jnp.clip(center, lo, hi))
     return U
 
 
+def scored_forecast(params, Z_all, goal):
+    """(the forecast states the cost reads, their goal): the horizon's end (E, 12) against the
+    goal (12,), or every period (E, N, 12) against the goal held or one per period (N, 12)."""
+    goal = jnp.asarray(goal, Z_all.dtype)
+    if params.per_period_goal:
+        return Z_all, goal.reshape(Z_all.shape[1:])
+    return (Z_all, goal) if params.cost == "running" else (Z_all[:, -1, :], goal)
+
+
+def next_plan_state(params, state, plan, plan_std, P):
+    """(the plant's command (nu,), its spread (nu,), the next state) from the chosen plan,
+    (nu,) or (K, nu): the first knot, and the plan shifted by a period as the next centre."""
+    if plan.ndim == 1:
+        ctrl, post_std, center = plan, plan_std, plan
+    else:
+        ctrl, post_std, center = plan[0], plan_std[0], shifted_plan(plan, params.segment)
+    sigma = params.spread.next_sigma(state.sigma, post_std, P)
+    return ctrl, post_std, ControllerState(center=center, sigma=sigma)
+
+
 def single_pass_cycle(params, sh, choose, nominal: bool):
     """The cycle of a one-shot sampler (MPPI, predictive sampling): draw the first guess once,
-    forecast it, score every member with J, and let ``choose(U, J) -> (ctrl, post_std)`` pick
-    the command; only ``choose`` differs between the algorithms."""
+    forecast it, score every member with J, and let ``choose(U, J) -> (plan, plan_std)`` pick
+    the plan from the members' flattened plans U (E, K nu); only ``choose`` differs between the
+    algorithms."""
 
     def cycle(state, qpos, qvel, goal, key, phys=None):
         U = sample_ensemble(key, state.center, state.sigma, sh.P, params.ensemble, sh.lo, sh.hi,
-                            nominal, params.noise_scale)
-        Z_hat = sh.forecast(qpos, qvel, U, phys)[:, -1, :]                 # (E, 12)
-        goal = jnp.asarray(goal, U.dtype)
-        J = objective(U, Z_hat, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
-        ctrl, post_std = choose(U, J)
+                            nominal, params.noise_scale)                  # (E, [K,] nu)
+        Z_all = sh.forecast(qpos, qvel, U, phys)                           # (E, N, 12)
+        Z_hat = Z_all[:, -1, :]                                            # (E, 12)
+        Z_cost, goal = scored_forecast(params, Z_all, goal)
+        J = objective(U, Z_cost, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
+        plan, plan_std = choose(U.reshape(U.shape[0], -1), J)             # (K nu,), (K nu,)
+        shape = state.center.shape
+        ctrl, post_std, new_state = next_plan_state(params, state, plan.reshape(shape),
+                                                    plan_std.reshape(shape), sh.P)
         info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho,
                           count_dropped=params.drop_non_finite)
-        return ctrl, next_state(params.spread, state, ctrl, post_std, sh.P), info
+        return ctrl, new_state, info
 
     return cycle
