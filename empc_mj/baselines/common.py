@@ -17,9 +17,9 @@
   or, with ``cost = "running"`` (and always with ``objective: trajectory``, whose goal is one
   reference state per period), the first term summed over every period's forecast state,
   1/2 sum_n ||z_n - z_hat_n(u)||^2_{C_zz^-1}: the running cost of MuJoCo MPC's and hydrax's
-  samplers, which knots need (a terminal cost alone lets the later knots undo any first one),
+  samplers, which knots need (a terminal cost alone lets the later knots undo any first one).
 
-  with C_zz = diag(rho^2) (angle errors wrapped to (-pi, pi]), u_bar the prior mean (the centre)
+  Here C_zz = diag(rho^2) (angle errors wrapped to (-pi, pi]), u_bar the prior mean (the centre)
   and C_uu = sigma^2 P P^T the prior covariance. P is (nu, 4): for more than four actuators
   C_uu is rank-deficient and its pseudo-inverse is used,
   (u - u_bar)^T C_uu^+ (u - u_bar) = ||P^+ (u - u_bar)||^2 / sigma^2, which for an unclipped
