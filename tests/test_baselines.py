@@ -247,7 +247,7 @@ def test_knotted_baseline_applies_the_first_knot_and_shifts_its_plan(vehicle, co
     """With 4 knots over the 4 periods the baselines plan (K, nu): the plant gets the plan's
     first knot and the next centre is the plan a period on, its last knot held. On the
     stand-in forecast (``standin.py``): this is the plan's bookkeeping, not the physics."""
-    params = controller.params_type(ensemble=E_TEST, knots=4, segment=1, cost="running",
+    params = controller.params_type(ensemble=E_TEST, knots=4, cost="running",
                                     noise_scale=30.0)
     ctl = with_linear_forecast(controller)(vehicle, ForecastSpec(0.25, 4, 0.125), params)
     state = ctl.init()
@@ -262,6 +262,14 @@ def test_knotted_baseline_applies_the_first_knot_and_shifts_its_plan(vehicle, co
     np.testing.assert_array_equal(new.center[2], new.center[3])
     ctrl2, _, _ = ctl.step(new, qpos, qvel, goal, jax.random.key(1))
     assert np.all(np.isfinite(ctrl2)) and info.posterior_std.shape == (vehicle.nu,)
+    # 2 knots of two periods each: a period on, the first new knot averages the applied knot
+    # and the second (float32 sums of ~5 N: 1e-6 N), and the second is held
+    two = with_linear_forecast(controller)(vehicle, ForecastSpec(0.25, 4, 0.125),
+                                           controller.params_type(ensemble=E_TEST, knots=2,
+                                                                  cost="running",
+                                                                  noise_scale=30.0))
+    ctrl, new, _ = two.step(two.init(), qpos, qvel, goal, jax.random.key(0))
+    np.testing.assert_allclose(new.center[0], (ctrl + new.center[1]) / 2, rtol=0, atol=1e-6)
 
 
 def test_objective_trajectory_and_knots_are_the_sampling_controllers():

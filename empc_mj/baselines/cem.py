@@ -122,7 +122,8 @@ class CEM(SamplingController):
                     Z_all = jnp.concatenate([Z_prior, Zs.reshape(-1, Zs.shape[-1])], axis=0)
             plan = to_ctrl(c, s, carry[0])                                   # ([K,] nu)
             ctrl, post_std, new_state = next_plan_state(p, state, plan,
-                                                        jnp.std(U_elite, axis=0, ddof=1), sh.P)
+                                                        jnp.std(U_elite, axis=0, ddof=1), sh.P,
+                                                        self.spec.periods)
             info = cycle_info(post_std, s, Z_all, Z_prior, sh.rho,
                               count_dropped=p.drop_non_finite)
             return ctrl, new_state, info

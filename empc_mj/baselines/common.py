@@ -60,7 +60,6 @@ class SamplerParams(ControllerParams):
                         "must divide horizon_steps")
     cost: str = option("terminal", one_of("terminal", "running"),
                        "the goal's error at the horizon's end, or summed over every period")
-    segment: int = 1                            # control periods per knot (from the config)
     per_period_goal: bool = False               # objective trajectory: a goal per period
 
     @classmethod
@@ -77,8 +76,7 @@ class SamplerParams(ControllerParams):
             raise UserError(f"invalid configuration: controller_options {config.controller}."
                             f"knots must divide horizon_steps ({N}) into segments of whole "
                             f"forecast steps, got {K}")
-        return dataclasses.replace(params, segment=N // K,
-                                   per_period_goal=config.objective == "trajectory")
+        return dataclasses.replace(params, per_period_goal=config.objective == "trajectory")
 
 
 def objective(U, Z_hat, goal, rho, center, sigma, P_pinv, angle_mask=ANGLE_MASK):
@@ -117,22 +115,24 @@ def scored_forecast(params, Z_all, goal):
     return (Z_all, goal) if params.cost == "running" else (Z_all[:, -1, :], goal)
 
 
-def next_plan_state(params, state, plan, plan_std, P):
+def next_plan_state(params, state, plan, plan_std, P, periods: int):
     """(the plant's command (nu,), its spread (nu,), the next state) from the chosen plan,
-    (nu,) or (K, nu): the first knot, and the plan shifted by a period as the next centre."""
+    (nu,) or (K, nu) over a horizon of ``periods``: the first knot, and the plan shifted by a
+    period as the next centre."""
     if plan.ndim == 1:
         ctrl, post_std, center = plan, plan_std, plan
     else:
-        ctrl, post_std, center = plan[0], plan_std[0], shifted_plan(plan, params.segment)
+        segment = periods // plan.shape[0]                # control periods per knot
+        ctrl, post_std, center = plan[0], plan_std[0], shifted_plan(plan, segment)
     sigma = params.spread.next_sigma(state.sigma, post_std, P)
     return ctrl, post_std, ControllerState(center=center, sigma=sigma)
 
 
-def single_pass_cycle(params, sh, choose, nominal: bool):
+def single_pass_cycle(params, sh, choose, nominal: bool, periods: int):
     """The cycle of a one-shot sampler (MPPI, predictive sampling): draw the first guess once,
     forecast it, score every member with J, and let ``choose(U, J) -> (plan, plan_std)`` pick
-    the plan from the members' flattened plans U (E, K nu); only ``choose`` differs between the
-    algorithms."""
+    the plan from the members' flattened plans U (E, K nu) over the horizon's ``periods``; only
+    ``choose`` differs between the algorithms."""
 
     def cycle(state, qpos, qvel, goal, key, phys=None):
         U = sample_ensemble(key, state.center, state.sigma, sh.P, params.ensemble, sh.lo, sh.hi,
@@ -144,7 +144,7 @@ def single_pass_cycle(params, sh, choose, nominal: bool):
         plan, plan_std = choose(U.reshape(U.shape[0], -1), J)             # (K nu,), (K nu,)
         shape = state.center.shape
         ctrl, post_std, new_state = next_plan_state(params, state, plan.reshape(shape),
-                                                    plan_std.reshape(shape), sh.P)
+                                                    plan_std.reshape(shape), sh.P, periods)
         info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho,
                           count_dropped=params.drop_non_finite)
         return ctrl, new_state, info

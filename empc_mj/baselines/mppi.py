@@ -85,4 +85,5 @@ class MPPI(SamplingController):
         def choose(U, J):
             return weighted_command(U, mppi_weights(J, p.temperature, p.relative_temperature))
 
-        return single_pass_cycle(p, sh, choose, nominal=p.include_nominal)
+        return single_pass_cycle(p, sh, choose, nominal=p.include_nominal,
+                                 periods=self.spec.periods)

@@ -48,4 +48,4 @@ class PredictiveSampling(SamplingController):
         def choose(U, J):
             return best_member(U, J), jnp.std(U, axis=0, ddof=1)
 
-        return single_pass_cycle(self.params, sh, choose, nominal=True)
+        return single_pass_cycle(self.params, sh, choose, nominal=True, periods=self.spec.periods)
