@@ -57,6 +57,9 @@ class EMPCParams(ControllerParams):
     update_method: str = option("svd", one_of(*UPDATE_METHODS),
                                 "the paper's square-root form (svd) or the same gain from the "
                                 "small Gram matrix (gram, faster on a GPU)")
+    rho_basis: str = option("variables", one_of("variables", "authors"),
+                            "rho weights the performance variables (the paper), or the SVD's "
+                            "directions of spread in order (the authors' code; svd, terminal)")
 
     # From the config's top level only (the closed loop builds the goals to match them):
     objective: str = "terminal"          # "terminal" or "trajectory" (every period's goal)
@@ -74,6 +77,11 @@ class EMPCParams(ControllerParams):
                                                or config.objective != "terminal"):
             raise UserError("invalid configuration: selection min_time needs a goal to reach: "
                             "a terminal objective without a trajectory")
+        if params.rho_basis == "authors" and (params.update_method != "svd"
+                                              or config.objective != "terminal"):
+            raise UserError("invalid configuration: rho_basis authors pairs rho with the "
+                            "terminal update's singular directions: it needs update_method svd "
+                            "and the terminal objective")
         return dataclasses.replace(params, objective=config.objective,
                                    indicators=tuple(config.objective_indicators),
                                    knots=config.control_knots)
@@ -99,7 +107,7 @@ class EMPC(SamplingController):
                              sh.hi)                                           # (E, nu)
             options = dict(angle_mask=mask, key=k_goal, perturb_goals=p.perturb_goals,
                            svd_rtol=p.svd_rtol, ctrl_lo=sh.lo, ctrl_hi=sh.hi,
-                           method=p.update_method)
+                           method=p.update_method, rho_basis=p.rho_basis)
             # forecast: every member's command held over the horizon; the whole forecast where
             # the objective or the selection reads every period
             whole = p.objective == "trajectory" or p.selection == "min_time"
@@ -167,7 +175,8 @@ class EMPC(SamplingController):
             Z_all = sh.forecast(qpos, qvel, U, phys)                          # (E, N, 12)
             goal = jnp.asarray(goal, U.dtype)
             options = dict(angle_mask=mask, key=k_goal, perturb_goals=p.perturb_goals,
-                           svd_rtol=p.svd_rtol, ctrl_lo=lo, ctrl_hi=hi, method=p.update_method)
+                           svd_rtol=p.svd_rtol, ctrl_lo=lo, ctrl_hi=hi, method=p.update_method,
+                           rho_basis=p.rho_basis)
             flat = U.reshape(E, K * nu)                                       # (E, K nu)
             Z_raw, keep = Z_all[:, -1], None
             if p.drop_non_finite:

@@ -58,6 +58,15 @@ def positive_number(v):
     return None
 
 
+def positive_numbers(v):
+    """A positive number, or a non-empty list of them (``noise_scale``'s groups of members)."""
+    if isinstance(v, (list, tuple)):
+        if not v or any(positive_number(x) for x in v):
+            return "must be a positive number or a non-empty list of positive numbers"
+        return None
+    return positive_number(v)
+
+
 def optional_positive_number(v):
     return None if v is None else positive_number(v)
 
@@ -119,6 +128,8 @@ class ControllerParams:
             if (isinstance(value, int) and not isinstance(value, bool)
                     and isinstance(f.default, float)):
                 value = float(value)
+            if isinstance(value, list):       # JSON lists: hashable, as a compile-cache key
+                value = tuple(value)
             why = f.metadata["check"](value)
             if why:
                 where = f"controller_options {name}.{key}" if key in given else key

@@ -84,7 +84,8 @@ def estimating_cycle(inner: Callable, vehicle: Vehicle, settings: EstimationSett
         last = EnsembleState(state.members, state.theta)
         moved = forecast(last, state.applied, k_walk, step, params, control_period)
         prior = jax.tree.map(lambda a, b: jnp.where(state.started > 0, a, b), moved, fresh)
-        post, nis = analyse(prior, y[:m], r, settings.observe, inflation=settings.inflation)
+        post, nis = analyse(prior, y[:m], r, settings.observe, inflation=settings.inflation,
+                            method=settings.analysis)
         x_mean, theta_mean = ensemble_mean(post)                              # (12,), (P,)
         q7, v6 = state_to_free_joint(x_mean)
         plan_qpos = jnp.asarray(qpos0, qpos.dtype).at[qa:qa + 7].set(q7)

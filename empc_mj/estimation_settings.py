@@ -10,7 +10,8 @@ Checked when a ``RunConfig`` is validated, without importing JAX or MJX (as
 * ``obs_noise``: the filter's observation-noise std where the sensor has none, per group
   (``SENSOR_GROUPS``) or one number for all; elsewhere R is the sensor's white-noise sigma;
 * ``estimator_options``: the prior spreads and random-walk rates of ``EstimatorParams``, and
-  ``ensemble`` (the filter's members; default the controller's), ``inflation``.
+  ``ensemble`` (the filter's members; default the controller's), ``inflation``, ``plan_with``,
+  ``analysis`` (``"svd"`` or ``"gram"``, ``estimator.analyse``'s method).
 """
 
 from __future__ import annotations
@@ -135,8 +136,9 @@ class EstimatorParams:
 
 
 # estimator_options beside EstimatorParams' own fields
-FILTER_OPTIONS = ("ensemble", "inflation", "plan_with")
+FILTER_OPTIONS = ("ensemble", "inflation", "plan_with", "analysis")
 PLAN_WITH = ("mean", "members")   # the parameters the controller's forecast members carry
+ANALYSES = ("svd", "gram")        # ``estimator.analyse``'s method: the same posterior
 
 
 @dataclass(frozen=True)
@@ -151,6 +153,9 @@ class EstimationSettings:
     inflation: float = 1.0              # multiplies the prior anomalies before each analysis
     plan_with: str = "mean"             # the controller's members all carry the posterior mean
                                         # parameters, or "members": member e the filter's e
+    analysis: str = "svd"               # the ETKF's algebra: the thin SVD of the (E, m)
+                                        # anomalies, or the (m, m) Gram eigensolve (on a GPU
+                                        # the SVD of a tall matrix is the slow one)
 
     @property
     def on(self) -> bool:
@@ -196,6 +201,10 @@ class EstimationSettings:
         if plan_with not in PLAN_WITH:
             bad(f"estimator_options plan_with must be one of {', '.join(PLAN_WITH)}, "
                 f"got {plan_with!r}")
+        analysis = options.get("analysis", "svd")
+        if analysis not in ANALYSES:
+            bad(f"estimator_options analysis must be one of {', '.join(ANALYSES)}, "
+                f"got {analysis!r}")
         m = OBSERVE[config.observe]
         r = observation_noise(config)[:m]
         if config.estimator != "none" and not np.all(r > 0):
@@ -205,7 +214,7 @@ class EstimationSettings:
                 "measurement (the filter's tolerance)")
         return cls(kind=config.estimator, params=params, observe=config.observe,
                    obs_noise=tuple(float(v) for v in r), ensemble=ensemble,
-                   inflation=float(inflation), plan_with=plan_with)
+                   inflation=float(inflation), plan_with=plan_with, analysis=analysis)
 
 
 def observation_noise(config) -> np.ndarray:

@@ -17,7 +17,7 @@ UNROLLED_MAX = 12   # the Gram solve is unrolled (linalg.spd_solve) up to this m
 
 
 def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goals=False,
-                svd_rtol=0.0, ctrl_lo=None, ctrl_hi=None, method="svd"):
+                svd_rtol=0.0, ctrl_lo=None, ctrl_hi=None, method="svd", rho_basis="variables"):
     r"""Posterior control ensemble U+ from prior U and forecast Z_hat (pure, jit-able).
 
     The performance index (paper, "Ensemble Control") is
@@ -59,6 +59,13 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
         than a tall SVD on GPUs and at large E. Forming S^T S squares the spectrum: float32
         round-off is ~1e-7 Sigma_max^2 on it, which the SVD form avoids (it matters once
         Sigma_max approaches ~1e3, i.e. a forecast spread of ~1e3 rho).
+      rho_basis: "variables" (the paper's C_zz = diag(rho^2) on the performance variables) or
+        "authors", the authors' reference code: the thin SVD of the unwhitened anomalies
+        Z~ / sqrt(E-1) = V Sigma W^T, and rho_i^2 added to the i-th squared singular value,
+        U+ = U + U~/sqrt(E-1) V Sigma (Sigma^2 + diag(rho_i^2))^{-1} W^T (Z - Z_hat): rho_i
+        weights the i-th direction of spread (ordered by size), not the i-th variable. With
+        equal rho_i the two are the same update; with unequal ones the authors' is a rotated
+        weighting (why their relaxed waypoint lap completes). SVD only.
 
     Returns:
       (E, nu) posterior control ensemble U+.
@@ -69,7 +76,20 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
     if perturb_goals:
         D = D + jax.random.normal(key, D.shape, D.dtype)            # z_e = z + rho * eps_e
 
-    if method == "svd":
+    if rho_basis == "authors":
+        if method != "svd":
+            raise ValueError("rho_basis 'authors' pairs rho with the SVD's directions: svd only")
+        S = whitened_anomalies(Z_hat, jnp.ones_like(rho), angle_mask)   # (E, O) unwhitened
+        D = D * rho                                                  # (E, O) unwhitened
+        V, sig, Wt = jnp.linalg.svd(S, full_matrices=False)        # sig descending, (k,)
+        tol = rho[:sig.shape[0]]                                    # rho_i with the i-th
+        gain = sig / (sig ** 2 + tol ** 2)
+        if svd_rtol > 0.0:
+            gain = jnp.where(sig > svd_rtol * sig[0], gain, 0.0)
+        U_post = U + ((D @ Wt.T) * gain) @ (V.T @ A)                # (E, nu)
+    elif rho_basis != "variables":
+        raise ValueError(f"unknown rho_basis {rho_basis!r}")
+    elif method == "svd":
         V, sig, Wt = jnp.linalg.svd(S, full_matrices=False)        # S = V diag(sig) Wt
         gain = sig / (sig ** 2 + 1.0)                               # Sigma (Sigma^2 + I)^{-1}
         if svd_rtol > 0.0:

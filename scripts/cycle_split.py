@@ -3,7 +3,7 @@ cycle, the input's transfer, the compiled cycle itself and the device's share of
 
     python scripts/cycle_split.py [--ensemble 1024] [--integrator rk6] [--forecast-dt 1.0]
         [--update-method gram] [--repeats 400] [--transfers auto] [--hlo FILE]
-        [--estimate wrench ...]
+        [--estimate wrench ...] [--analysis svd|gram]
 
 Times, in turn within each repeat (medians, microseconds):
 
@@ -85,9 +85,12 @@ def main(argv=None) -> int:
     p.add_argument("--transfers", choices=runtime.TRANSFER_KINDS, default="auto",
                    help="the call's input and result through pinned host memory (auto: on a GPU)")
     p.add_argument("--hlo", metavar="FILE", help="write the compiled cycle's optimised HLO here")
+    p.add_argument("--analysis", choices=["svd", "gram"], default=None,
+                   help="the filter's analysis (default: --update-method's)")
     p.add_argument("--estimate", nargs="*", metavar="NAME",
                    help="with the ensemble filter in the cycle (estimator enkf, E members, "
-                        "obs_noise 1e-3), estimating these parameters (e.g. wrench)")
+                        "obs_noise 1e-3, its analysis by --update-method), estimating these "
+                        "parameters (e.g. wrench)")
     a = p.parse_args(argv)
     runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
     runtime.enable_compilation_cache()   # the other read settings' cycles load the same program
@@ -98,7 +101,8 @@ def main(argv=None) -> int:
     estimation = None
     if a.estimate is not None:
         estimation = EstimationSettings(kind="enkf", obs_noise=(1e-3,) * 12,
-                                        params=EstimatorParams(estimate=tuple(a.estimate)))
+                                        params=EstimatorParams(estimate=tuple(a.estimate)),
+                                        analysis=a.analysis or a.update_method)
     ctl = EMPC(vehicle, spec, params, options, estimation)
     state, key = ctl.init(), jax.random.key(0)
     qpos, qvel = state_to_free_joint(np.r_[0, 0, 1, 0.1, -0.1, 0.3, np.zeros(6)])

@@ -1,9 +1,9 @@
 """The sampling baselines (empc_mj.baselines): closed loop on a shortened climb, the MPPI -> argmin
 identity, option validation, CycleInfo contents and the shared compile cache.
 
-Closed-loop check, per baseline: the climb of Experiment 1 cut to 15 s at E = 64, with the
-sampling spread widened to ``noise_scale`` x the prior sigma (at the default 1, EMPC's own
-first-guess spread, the sampling baselines cannot make the manoeuvre: see docs/compare.md). The
+Closed-loop check, per baseline: the climb of Experiment 1 cut to 15 s at E = 64, CEM at its
+defaults (grouped scales), MPPI and PS with the sampling spread at 30 x the prior sigma (at 1,
+EMPC's own first-guess spread, no sampling baseline makes the manoeuvre: docs/compare.md). The
 mean position error over the successive 2.5 s windows [0, 2.5), [2.5, 5), ..., [12.5, 15) must
 decrease strictly over the approach (the first four windows, 1.5 m -> 0.1-0.3 m) and never rise
 by more than 0.05 m (the settle radius) after it: near the goal the sampling baselines jitter at
@@ -36,10 +36,10 @@ DURATION = 15.0
 WINDOW = 2.5
 FINAL_TOL_M = 0.3
 RISE_TOL_M = 0.05
-TUNED = {   # widened sampling (and MPPI's temperature) for the closed-loop check
+TUNED = {   # the closed-loop check's options: CEM's defaults; MPPI and PS widened further
     "mppi": {"noise_scale": 30.0},
     "ps": {"noise_scale": 30.0},
-    "cem": {"noise_scale": 20.0},
+    "cem": {},
 }
 
 
@@ -162,6 +162,28 @@ def test_objective_prior_term_is_half_eps_squared(model):
     np.testing.assert_allclose(np.asarray(J2 - J), 0.5, rtol=2e-2)
 
 
+@pytest.mark.parametrize("knots", [1, 2])
+def test_grouped_noise_scales_draw_each_group_at_its_own_spread(knots):
+    """``noise_scale`` as a list: member e is drawn at scale ``floor(e L / E)`` of the list, the
+    groups' sizes differ by at most one, and each group's sample std is its scale times sigma.
+    With 250 members a group (x 4 basis columns x knots), the std's sampling error is
+    ~1/sqrt(2 n) < 3 %: the bound is 10 %."""
+    np.testing.assert_array_equal(common.member_scales([1, 10, 30], 7), [1, 1, 1, 10, 10, 30, 30])
+    np.testing.assert_array_equal(common.member_scales(3.0, 4), [3, 3, 3, 3])
+    P = jnp.eye(4)
+    center = jnp.full((knots, 4) if knots > 1 else (4,), 5.0)
+    U = common.sample_ensemble(jax.random.key(0), center, 0.01, P, 1000, 0.0, 12.0,
+                               nominal=False, noise_scale=(1.0, 4.0, 16.0, 64.0))
+    assert U.shape == (1000, *center.shape)
+    spread = np.asarray(U - center).reshape(4, 250, -1).std(axis=(1, 2))
+    np.testing.assert_allclose(spread, 0.01 * np.array([1, 4, 16, 64]), rtol=0.1)
+    # one scale as a list is the scalar draw, bit for bit
+    one = common.sample_ensemble(jax.random.key(1), center, 0.01, P, 8, 0.0, 12.0, False, 3.0)
+    listed = common.sample_ensemble(jax.random.key(1), center, 0.01, P, 8, 0.0, 12.0, False,
+                                    (3.0,))
+    np.testing.assert_array_equal(np.asarray(one), np.asarray(listed))
+
+
 def test_registry_and_budget():
     from empc_mj.baselines.cem import CEMParams
     assert {"empc", "mppi", "ps", "cem"} <= set(CONTROLLERS)
@@ -178,6 +200,8 @@ def test_registry_and_budget():
     ("mppi", {"relative_temperature": "hot"}, "mppi.relative_temperature must be a positive"),
     ("mppi", {"include_nominal": 1}, "mppi.include_nominal must be true or false"),
     ("ps", {"noise_scale": 0}, "ps.noise_scale must be a positive number"),
+    ("ps", {"noise_scale": []}, "ps.noise_scale must be a positive number or a non-empty list"),
+    ("mppi", {"noise_scale": [1, -3]}, "mppi.noise_scale must be a positive number or a"),
     ("ps", {"temperature": 1.0}, "unknown controller_options for ps: temperature"),
     ("cem", {"iterations": 0}, "cem.iterations must be an integer >= 1"),
     ("cem", {"iterations": 2.5}, "cem.iterations must be an integer >= 1"),
@@ -189,6 +213,8 @@ def test_registry_and_budget():
     ("empc", {"temperature": 1.0}, "unknown controller_options for empc: temperature"),
     ("empc", {"selection": "mode"}, "empc.selection must be one of median, mean"),
     ("empc", {"svd_rtol": 1.0}, "empc.svd_rtol must be in [0, 1)"),
+    ("empc", {"rho_basis": "rotated"}, "empc.rho_basis must be one of variables, authors"),
+    ("empc", {"rho_basis": "authors", "update_method": "gram"}, "needs update_method svd"),
 ])
 def test_bad_options(controller, options, needle):
     with pytest.raises(UserError, match=None) as exc:

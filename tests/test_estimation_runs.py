@@ -55,6 +55,9 @@ def test_settings_take_r_from_the_sensor_and_obs_noise_where_it_is_exact():
     pose = EstimationSettings.from_config(dataclasses.replace(partial, observe="pose"))
     assert pose.observed == 6 and len(pose.obs_noise) == 6
     assert EstimationSettings.from_config(default_config("climb")).on is False
+    assert s.analysis == "svd"
+    gram = dataclasses.replace(partial, estimator_options={"analysis": "gram"})
+    assert EstimationSettings.from_config(gram).analysis == "gram"
 
 
 @pytest.mark.parametrize("setting, words", [
@@ -66,6 +69,7 @@ def test_settings_take_r_from_the_sensor_and_obs_noise_where_it_is_exact():
     ('estimator_options={"force_sd": 1}', "unknown estimator_options: force_sd"),
     ('estimator_options={"force_std": 0}', "force_std must be finite and > 0"),
     ('estimator_options={"plan_with": "best"}', "plan_with must be one of mean, members"),
+    ('estimator_options={"analysis": "qr"}', "analysis must be one of svd, gram"),
     (('controller="nmpc"', 'estimator="enkf"', "obs_noise=0.001"),
      "controller nmpc plans on the host and takes no estimator"),
 ])

@@ -44,7 +44,8 @@ def kalman_reference(U, Z, Z_goal, rho):
     return U + (Z_goal - Z) @ K.T
 
 
-_update = jax.jit(empc_update, static_argnames=("perturb_goals", "svd_rtol", "method"))
+_update = jax.jit(empc_update, static_argnames=("perturb_goals", "svd_rtol", "method",
+                                               "rho_basis"))
 
 
 def update(U, Z, z, rho, **kw):
@@ -75,6 +76,30 @@ def test_matches_explicit_covariance_form(E, O, perturb, method):
     got = update(U, Z, z, rho, key=key, perturb_goals=perturb, method=method)
     assert got.dtype == np.float64
     assert rel_to_correction(got, kalman_reference(U, Z, Z_goal, rho), U) <= 1e-6
+
+
+@pytest.mark.parametrize("E", [20, 100])
+def test_authors_rho_basis_is_the_kalman_gain_with_rho_on_the_spread_directions(E):
+    """``rho_basis="authors"`` (the authors' code) is the explicit-covariance Kalman update with
+    the tolerance rotated onto the forecast's directions of spread: C_zz_hat = W Lambda W^T,
+    eigenvalues descending, and R = W diag(rho_i^2) W^T in place of diag(rho^2). With equal
+    rho_i, R = rho^2 I and it is the paper's update. Tolerance 1e-6 as above (float64)."""
+    rng = np.random.default_rng(7 + E)
+    G, c, L, _, rho, u_bar, z = linear_problem(rng, 12)
+    U = u_bar + rng.normal(size=(E, NU)) @ L.T
+    Z = U @ G.T + c + 0.01 * rng.normal(size=(E, 12))       # full-rank spread (E > 12)
+    Ut, Zt = U - U.mean(0), Z - Z.mean(0)
+    C_uz, C_zz = Ut.T @ Zt / (E - 1), Zt.T @ Zt / (E - 1)
+    lam, W = np.linalg.eigh(C_zz)
+    W = W[:, ::-1]                                          # the SVD's order: largest first
+    R = W @ np.diag(rho ** 2) @ W.T
+    ref = U + (z - Z) @ (C_uz @ np.linalg.inv(C_zz + R)).T
+    got = update(U, Z, z, rho, rho_basis="authors")
+    assert rel_to_correction(got, ref, U) <= 1e-6
+    assert rel_to_correction(got, update(U, Z, z, rho), U) > 1e-2   # not the paper's weighting
+    equal = np.full(12, 0.1)
+    assert rel_to_correction(update(U, Z, z, equal, rho_basis="authors"),
+                             update(U, Z, z, equal), U) <= 1e-9
 
 
 def map_solution(G, c, C_uu, rho, u_bar, z):

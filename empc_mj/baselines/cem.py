@@ -28,8 +28,18 @@ Options (``controller_options``), with their sources:
 * ``std_min`` (default 0.1): floor on the refit std, in units of the prior sigma; MuJoCo MPC's
   and hydrax's CEM floor the std likewise (``std_min`` / ``sigma_min``) so that it cannot
   collapse on a handful of elites.
-* ``noise_scale`` (default 1): the first iteration's std, in units of the prior sigma; 1 is
-  EMPC's own first guess. The objective's C_uu keeps the prior sigma whatever the scale.
+* ``noise_scale`` (default [1, 3, 10, 30]): the first iteration's std, in units of the prior
+  sigma (1 is EMPC's own first guess), or a list: the first iteration's members in equal
+  groups, one per scale (``common.member_scales``). The groups give both reach (30 sigma, 0.3 N
+  per rotor on the paper's vehicle, for the climb's first seconds) and precision (1 sigma, for
+  the waypoints' 1e-3 criterion); the refit then averages the elites. A single scale of 20
+  settles the climb but reaches no waypoint; [1, 3, 10] (no 30) loses the climb. The
+  objective's C_uu keeps the prior sigma whatever the scale.
+* ``knots`` (default 2 from a run's config, where two segments of whole forecast steps fit its
+  horizon; else 1, and the config's ``control_knots`` where set): the plan's two commands,
+  warm started by the last plan shifted a period. With the held command (1) the grouped
+  scales lost two climbs of five (seeds 3 and 4); with 2 knots every seed settles and every
+  waypoint square is completed (docs/compare.md, "Tuning").
 
 ``CycleInfo.posterior_std`` is the std (ddof = 1) of the last iteration's elite commands;
 ``weakest_singular`` comes from the first iteration, the one drawn from EMPC's prior.
@@ -41,15 +51,19 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..controller_base import (SamplingController, cycle_info, fraction, option, positive_int,
                                positive_number)
 from ..errors import UserError
-from .common import SamplerParams, next_plan_state, objective, scored_forecast
+from .common import (SamplerParams, member_scales, next_plan_state, noise_scale_option,
+                     objective, scored_forecast)
 
 
 @dataclass(frozen=True)
 class CEMParams(SamplerParams):
+    noise_scale: float | tuple[float, ...] = noise_scale_option((1.0, 3.0, 10.0, 30.0))
+    default_knots = 2       # two knots, warm started, where they fit the run's horizon
     iterations: int = option(2, positive_int, "refits per cycle; the E rollouts are split across")
     elite_fraction: float = option(0.1, fraction, "elites per iteration, at least 2")
     std_min: float = option(0.1, positive_number,
@@ -95,8 +109,11 @@ class CEM(SamplingController):
             c, s = state.center, state.sigma            # c (nu,), or (K, nu) with knots
             shape = (*c.shape[:-1], k)                  # each member's eps: ([K,] k)
 
-            def iteration(m, sd, kk, n):
-                eps = m + sd * jax.random.normal(kk, (n, *shape), c.dtype)
+            def iteration(m, sd, kk, n, scale=None):
+                z = jax.random.normal(kk, (n, *shape), c.dtype)
+                if scale is not None:                   # a list of scales: one per group
+                    z = z * jnp.asarray(scale, c.dtype).reshape((n,) + (1,) * len(shape))
+                eps = m + sd * z
                 U = to_ctrl(c, s, eps)
                 Z_all = sh.forecast(qpos, qvel, U, phys)                   # (n, N, 12)
                 Z = Z_all[:, -1, :]                                        # (n, 12)
@@ -108,13 +125,16 @@ class CEM(SamplingController):
                 return iteration(*carry, kk, sizes[-1])
 
             keys = jax.random.split(key, p.iterations)
-            carry = (jnp.zeros(shape, c.dtype), jnp.full(shape, p.noise_scale, c.dtype))
-            if sizes[0] == sizes[-1]:           # equal shares: one scan, one compiled forecast
+            grouped = np.ndim(p.noise_scale) > 0
+            first_sd = 1.0 if grouped else p.noise_scale
+            carry = (jnp.zeros(shape, c.dtype), jnp.full(shape, first_sd, c.dtype))
+            if sizes[0] == sizes[-1] and not grouped:   # equal shares: one scan, one forecast
                 carry, (U_elites, Zs) = jax.lax.scan(body, carry, keys)
                 Z_prior, U_elite = Zs[0], U_elites[-1]
                 Z_all = Zs.reshape(-1, Zs.shape[-1])
-            else:                               # iteration 0 takes the remainder of E
-                carry, (U_elite, Z_prior) = iteration(*carry, keys[0], sizes[0])
+            else:               # iteration 0 alone: the remainder of E, or grouped scales
+                scale = member_scales(p.noise_scale, sizes[0]) if grouped else None
+                carry, (U_elite, Z_prior) = iteration(*carry, keys[0], sizes[0], scale)
                 Z_all = Z_prior
                 if p.iterations > 1:
                     carry, (U_elites, Zs) = jax.lax.scan(body, carry, keys[1:])

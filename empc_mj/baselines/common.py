@@ -36,17 +36,30 @@ import dataclasses
 from dataclasses import dataclass
 
 import jax.numpy as jnp
+import numpy as np
 
 from ..controller_base import (ControllerParams, ControllerState, cycle_info, one_of, option,
-                               positive_int, positive_number)
+                               positive_int, positive_numbers)
 from ..errors import UserError
 from ..sampling import sample_knots, sample_prior, shifted_plan
 from ..state import ANGLE_MASK, wrap_error
 
 
-def noise_scale_option():
-    return option(1.0, positive_number, "sampling spread as a multiple of the prior sigma "
-                  "(1: EMPC's first guess); the objective's C_uu keeps the prior sigma")
+def noise_scale_option(default=20.0):
+    """The sampling spread's option; its default is each algorithm's, from the tuning sweep
+    (docs/compare.md, "Tuning"): 1 is EMPC's own first guess, which no baseline flies."""
+    return option(default, positive_numbers, "sampling spread as a multiple of the prior sigma "
+                  "(1: EMPC's first guess), or a list: the members split into equal groups, "
+                  "one per scale; the objective's C_uu keeps the prior sigma")
+
+
+def member_scales(noise_scale, E: int) -> np.ndarray:
+    """Each member's sampling scale (E,): ``noise_scale`` for all, or a list of L scales over L
+    contiguous groups of members, group sizes differing by at most one (member e gets scale
+    ``floor(e L / E)``): a draw that reaches far and one that refines near the goal in the
+    same ensemble."""
+    scales = np.atleast_1d(np.asarray(noise_scale, dtype=float))
+    return scales[(np.arange(E) * len(scales)) // E]
 
 
 @dataclass(frozen=True)
@@ -54,29 +67,41 @@ class SamplerParams(ControllerParams):
     """What every sampling baseline adds to the shared params; each algorithm's own options
     follow in its subclass."""
 
-    noise_scale: float = noise_scale_option()   # sampling spread in units of the prior sigma
+    noise_scale: float | tuple[float, ...] = noise_scale_option()   # units of the prior sigma
     knots: int = option(1, positive_int, "piecewise-constant commands over the horizon, warm "
                         "started by the last plan shifted a period (1: one held command); "
-                        "must divide horizon_steps")
+                        "must divide horizon_steps; from a config, the config's "
+                        "control_knots, else the algorithm's default_knots where they fit")
     cost: str = option("terminal", one_of("terminal", "running"),
                        "the goal's error at the horizon's end, or summed over every period")
     per_period_goal: bool = False               # objective trajectory: a goal per period
 
+    default_knots = 1       # where the config sets no control_knots and this K fits the horizon
+
     @classmethod
     def config_defaults(cls, config) -> dict:
-        return {"knots": config.control_knots} if config.control_knots > 1 else {}
+        if config.control_knots > 1:
+            return {"knots": config.control_knots}
+        return {"knots": cls.default_knots} if fits_horizon(config, cls.default_knots) else {}
 
     @classmethod
     def from_config(cls, config) -> "SamplerParams":
-        from ..forecast import ForecastSpec
         params = super().from_config(config)
         K, N = params.knots, config.horizon_steps
-        step = ForecastSpec(config.control_period, N, config.forecast_max_dt).periods_per_step
-        if N % K or (N // K) % step:
+        if not fits_horizon(config, K):
             raise UserError(f"invalid configuration: controller_options {config.controller}."
                             f"knots must divide horizon_steps ({N}) into segments of whole "
                             f"forecast steps, got {K}")
         return dataclasses.replace(params, per_period_goal=config.objective == "trajectory")
+
+
+def fits_horizon(config, knots: int) -> bool:
+    """Whether ``knots`` split the config's horizon into equal segments of whole forecast
+    steps (a knot may not end inside a step)."""
+    from ..forecast import ForecastSpec
+    N = config.horizon_steps
+    step = ForecastSpec(config.control_period, N, config.forecast_max_dt).periods_per_step
+    return N % knots == 0 and (N // knots) % step == 0
 
 
 def objective(U, Z_hat, goal, rho, center, sigma, P_pinv, angle_mask=ANGLE_MASK):
@@ -95,12 +120,18 @@ def objective(U, Z_hat, goal, rho, center, sigma, P_pinv, angle_mask=ANGLE_MASK)
     return jnp.where(jnp.isfinite(J), J, jnp.inf)
 
 
-def sample_ensemble(key, center, sigma, P, E, lo, hi, nominal: bool, noise_scale: float = 1.0):
+def sample_ensemble(key, center, sigma, P, E, lo, hi, nominal: bool, noise_scale=1.0):
     """The first guess (``sampling.sample_prior``, or ``sample_knots`` for a centre (K, nu), at
-    ``noise_scale`` times the prior sigma; 1 is EMPC's own draw): (E, nu) or (E, K, nu); with
-    ``nominal`` member 0 is the centre itself (predictive sampling's unperturbed candidate)."""
+    ``noise_scale`` times the prior sigma, or one scale per group of members
+    (``member_scales``); 1 is EMPC's own draw): (E, nu) or (E, K, nu); with ``nominal`` member 0
+    is the centre itself (predictive sampling's unperturbed candidate)."""
     sample = sample_knots if center.ndim == 2 else sample_prior
-    U = sample(key, center, noise_scale * sigma, P, E, lo, hi)
+    if np.ndim(noise_scale) == 0:
+        scale = float(noise_scale)
+    else:                                        # (E, 1[, 1]): broadcast over [knots,] nu
+        scale = jnp.asarray(member_scales(noise_scale, E), center.dtype).reshape(
+            (E,) + (1,) * center.ndim)
+    U = sample(key, center, scale * sigma, P, E, lo, hi)
     if nominal:
         U = U.at[0].set(jnp.clip(center, lo, hi))
     return U

@@ -24,8 +24,12 @@ Options (``controller_options``):
   ``relative_temperature``. lambda -> 0 recovers predictive sampling's argmin.
 * ``include_nominal`` (default false): make member 0 the unperturbed centre (as predictive
   sampling does). Williams et al. (and MuJoCo MPC's MPPI) perturb every member.
-* ``noise_scale`` (default 1): sample at noise_scale x the prior sigma; 1 is EMPC's own first
-  guess (the comparison's default). The objective's C_uu keeps the prior sigma.
+* ``noise_scale`` (default 20): sample at noise_scale x the prior sigma, or a list (groups of
+  members, ``common.member_scales``); 1 is EMPC's own first guess, at which MPPI loses the
+  climb. Measured (E = 100; docs/compare.md, "Tuning"): at 20 the climb settles in four seeds of
+  five (14.2 s) and no waypoint is reached; [1, 3, 10] at relative_temperature 1e-4 completes
+  the waypoint square in three seeds of three and loses the climb in all three. No setting
+  tried does both. The objective's C_uu keeps the prior sigma.
 
 ``CycleInfo.posterior_std`` is the weighted spread sqrt(sum_e w_e (u_e - u)^2) per actuator.
 """

@@ -11,10 +11,15 @@ previous one. Rollouts per cycle: E (nominal included).
 
 Options (``controller_options``):
 
-* ``noise_scale`` (default 1): the perturbations' spread as a multiple of the prior sigma
-  (``sigma0`` and the ``spread`` rule); 1 is EMPC's own first guess, the comparison's default.
-  MuJoCo MPC's planner has a single noise scale too ("sampling_exploration", default 0.1 in
-  its own units). The objective's C_uu keeps the prior sigma whatever the scale.
+* ``noise_scale`` (default 20): the perturbations' spread as a multiple of the prior sigma
+  (``sigma0`` and the ``spread`` rule), or a list (groups of members, ``common.member_scales``);
+  1 is EMPC's own first guess, at which predictive sampling loses the climb. MuJoCo MPC's
+  planner has a single noise scale too ("sampling_exploration", default 0.1 in its own units).
+  Measured (E = 100; docs/compare.md, "Tuning"): at 20 the climb holds within 0.1 m in four
+  seeds of five but never settles within 5 cm, and no waypoint is reached; grouped scales
+  ([1, 3, 10] or [1, 3, 10, 30]) complete the waypoint square in two seeds of three and lose
+  the climb in two or three. No setting tried does both. The objective's C_uu keeps the
+  prior sigma whatever the scale.
 
 ``CycleInfo.posterior_std`` is the spread of the ensemble the winner was selected from (the
 selected "distribution" is a single point).
