@@ -39,11 +39,13 @@ from .compare_plots import plot_scenario
 from .errors import UserError
 
 # Quantities in the tables: key, column header, format, scenarios it applies to ("single":
-# one goal, "multi": a waypoint list, "all").
+# one goal, "multi": a waypoint list, "track": a moving reference, "all").
 QUANTITIES = (
     ("settle_time_s", "settle time [s]", "{:.2f}", "single"),
     ("waypoints_reached", "waypoints reached", "{:.1f}", "multi"),
     ("cross_track_rms_m", "cross-track RMS [m]", "{:.3g}", "multi"),
+    ("tracking_rms_m", "tracking RMS [m]", "{:.3g}", "track"),
+    ("tracking_max_m", "tracking max [m]", "{:.3g}", "track"),
     ("max_overshoot_m", "max overshoot [m]", "{:.3g}", "all"),
     ("final_pos_err_m", "final error [m]", "{:.3g}", "all"),
     ("rms_pos_err_m", "RMS error, last 20 s [m]", "{:.3g}", "single"),
@@ -105,8 +107,15 @@ def summarise(values: list) -> dict:
             "n": int(v.size), "of": len(values)}
 
 
-def quantity_keys(multi: bool) -> list[tuple]:
-    return [q for q in QUANTITIES if q[3] == "all" or q[3] == ("multi" if multi else "single")]
+def quantity_keys(kind: str) -> list[tuple]:
+    """The table's quantities for a scenario of ``kind`` ("single", "multi" or "track")."""
+    return [q for q in QUANTITIES if q[3] in ("all", kind)]
+
+
+def scenario_kind(cfg) -> str:
+    if cfg.trajectory is not None:
+        return "track"
+    return "multi" if len(cfg.waypoints) > 1 else "single"
 
 
 def format_cell(s: dict, fmt: str, key: str = "") -> str:
@@ -146,7 +155,7 @@ def table_markdown(results: dict) -> str:
                   f"≤ {info['forecast_max_dt']} s ({info['forecast_integrator'] or 'mjx'}); "
                   f"compute budget {info['budget']} (rollouts per cycle × horizon steps) for "
                   "every sampling controller.", ""]
-        qs = quantity_keys(info["multi"])
+        qs = quantity_keys(info["kind"])
         lines.append(f"| controller | options | runs ok | held (< {NEAR_M:g} m at end) | budget | "
                      + " | ".join(q[1] for q in qs) + " |")
         lines.append("|---" * (5 + len(qs)) + "|")
@@ -287,7 +296,8 @@ def assemble(spec: CompareSpec, configs: list, runs: list) -> dict:
             scenarios[cfg.scenario] = {
                 "ensemble": cfg.ensemble, "horizon_steps": cfg.horizon_steps,
                 "control_period": cfg.control_period, "duration": cfg.duration,
-                "multi": len(cfg.waypoints) > 1, "rollouts_per_cycle": rollouts,
+                "multi": len(cfg.waypoints) > 1, "kind": scenario_kind(cfg),
+                "rollouts_per_cycle": rollouts,
                 "forecast_max_dt": cfg.forecast_max_dt,
                 "forecast_integrator": getattr(cfg, "forecast_integrator", None),
                 "budget": f"{rollouts} × {periods}"}

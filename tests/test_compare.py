@@ -82,7 +82,7 @@ def test_table_matches_trajectories(compare_dir):
         held = sum(r["final_pos_err_m"] < 1.0 for r in runs)
         assert row["held (< 1 m at end)"] == f"{held}/2"
         for key, title, fmt, where in QUANTITIES:
-            if where == "multi":
+            if where not in ("single", "all"):          # the waypoints' and references'
                 assert title not in columns
                 continue
             values = [r[key] for r in runs]
