@@ -27,7 +27,7 @@ Options (``controller_options``):
 * ``noise_scale`` (default 20): sample at noise_scale x the prior sigma, or a list (groups of
   members, ``common.member_scales``); 1 is EMPC's own first guess, at which MPPI loses the
   climb. Measured (E = 100; docs/compare.md, "Tuning"): at 20 the climb settles in four seeds of
-  five (14.2 s) and no waypoint is reached; [1, 3, 10] at relative_temperature 1e-4 completes
+  five (14.6 s) and the waypoint square is not completed in any; [1, 3, 10] at relative_temperature 1e-4 completes
   the waypoint square in three seeds of three and loses the climb in all three. No setting
   tried does both. The objective's C_uu keeps the prior sigma.
 

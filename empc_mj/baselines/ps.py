@@ -15,8 +15,8 @@ Options (``controller_options``):
   (``sigma0`` and the ``spread`` rule), or a list (groups of members, ``common.member_scales``);
   1 is EMPC's own first guess, at which predictive sampling loses the climb. MuJoCo MPC's
   planner has a single noise scale too ("sampling_exploration", default 0.1 in its own units).
-  Measured (E = 100; docs/compare.md, "Tuning"): at 20 the climb holds within 0.1 m in four
-  seeds of five but never settles within 5 cm, and no waypoint is reached; grouped scales
+  Measured (E = 100; docs/compare.md, "Tuning"): at 20 the climb holds in four seeds of five
+  but settles within 5 cm only after 90 s, and no waypoint is reached; grouped scales
   ([1, 3, 10] or [1, 3, 10, 30]) complete the waypoint square in two seeds of three and lose
   the climb in two or three. No setting tried does both. The objective's C_uu keeps the
   prior sigma whatever the scale.
