@@ -306,3 +306,17 @@ def test_objective_trajectory_and_knots_are_the_sampling_controllers():
     with pytest.raises(UserError, match="are the sampling controllers'") as exc:
         check_options(default_config("figure8").replace(controller="nmpc"))
     assert "\n" not in str(exc.value)
+
+
+def test_cem_takes_two_knots_where_they_fit_the_horizon():
+    """CEM's config default is two warm-started knots where two segments of whole forecast
+    steps fit the horizon; one held command where they do not (one RK6 step over the horizon);
+    the config's control_knots where set. MPPI and PS keep the held command."""
+    from empc_mj.baselines.cem import CEMParams
+    climb = default_config("climb").replace(controller="cem")
+    assert CEMParams.from_config(climb).knots == 2
+    one_step = climb.replace(forecast_integrator="rk6", forecast_max_dt=1.0)
+    assert CEMParams.from_config(one_step).knots == 1
+    assert CEMParams.from_config(default_config("figure8").replace(controller="cem")).knots == 8
+    assert PSParams.from_config(climb.replace(controller="ps")).knots == 1
+    assert MPPIParams.from_config(climb.replace(controller="mppi")).knots == 1

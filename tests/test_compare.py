@@ -120,3 +120,17 @@ def test_bad_input_one_line_exit_2(args, needle, capsys, tmp_path):
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert not out.exists()
+
+
+def test_tracking_scenarios_get_the_tracking_columns():
+    """A scenario with a reference is tabled by its tracking error, not a settle time or
+    waypoints; climb and waypoints keep theirs."""
+    from empc_mj.compare import quantity_keys, scenario_kind
+    from empc_mj.scenarios import default_config
+    kinds = {name: scenario_kind(default_config(name))
+             for name in ("climb", "waypoints", "figure8")}
+    assert kinds == {"climb": "single", "waypoints": "multi", "figure8": "track"}
+    track = [q[0] for q in quantity_keys("track")]
+    assert "tracking_rms_m" in track and "tracking_max_m" in track
+    assert "settle_time_s" not in track and "waypoints_reached" not in track
+    assert "tracking_rms_m" not in [q[0] for q in quantity_keys("single")]

@@ -465,3 +465,35 @@ def test_the_filter_forecasts_with_the_command_flown_not_the_next_plan(vehicle, 
     for got, want in zip(flown[1:], applied[:-1]):
         assert got.shape == (vehicle.nu,)
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("analysis", ["svd", "gram"])
+def test_the_cycle_analyses_with_the_configured_method(vehicle, monkeypatch, analysis):
+    """``estimator_options.analysis`` reaches the cycle's ETKF (``estimator.analyse``'s
+    ``method``); eager, on a fake controller and an identity forecast (nothing compiles)."""
+    from empc_mj import estimating
+    from empc_mj.controller_base import ControllerState
+    from empc_mj.cycle_call import CycleInfo
+    from empc_mj.estimation_settings import EstimationSettings
+    from empc_mj.scenarios import default_config
+    config = default_config("climb").replace(estimator="enkf", obs_noise=1e-3,
+                                             estimator_options={"analysis": analysis})
+    settings = EstimationSettings.from_config(config)
+    methods, real = [], estimating.analyse
+
+    def analyse(*args, **kwargs):
+        methods.append(kwargs.get("method"))
+        return real(*args, **kwargs)
+
+    def controller(state, qpos, qvel, goal, key, phys):
+        return state.center, state, CycleInfo(
+            posterior_std=np.zeros(4), prior_sigma=0.01, forecast_pos=np.zeros((1, 3)),
+            forecast_mean=np.zeros(12), spread_gram=np.eye(12))
+    monkeypatch.setattr(estimating, "forecast", lambda state, *a: state)
+    monkeypatch.setattr(estimating, "analyse", analyse)
+    cycle = estimating.estimating_cycle(controller, vehicle, settings, 0.25, 0.125, "rk4", 16)
+    trim = np.asarray(vehicle.trim, np.float32)
+    state = estimating.initial_state(ControllerState(trim, np.float32(0.01)), settings, 16)
+    qpos, qvel = (a.astype(np.float32) for a in state_to_free_joint(np.r_[0.0, 0, 1, np.zeros(9)]))
+    cycle(state, qpos, qvel, np.zeros(12), jax.random.key(0))
+    assert methods == [analysis]
