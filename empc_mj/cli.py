@@ -14,7 +14,7 @@ from pathlib import Path
 
 from .errors import RunDiverged, RunInterrupted, UserError
 from .grid import json_value as _json_value
-from .runtime import (TRANSFER_KINDS, enable_compilation_cache, single_threaded_blas,
+from .runtime import (TRANSFER_KINDS, enable_compilation_cache, load_mjx, single_threaded_blas,
                       use_cpu_cores)
 
 
@@ -169,9 +169,10 @@ def _resolve_config(args):
 
 
 def cmd_run(args) -> int:
+    config = _resolve_config(args)
+    load_mjx(with_warp=config.forecast_impl == "warp")     # before anything imports MJX
     from .runner import execute
     from .stopping import held_signal, stop_on_signals
-    config = _resolve_config(args)
     with stop_on_signals():        # SIGTERM and SIGHUP stop a run as Ctrl-C does
         result, out = execute(config, out=args.out, progress=not args.quiet)
         late = held_signal()       # one that came while the outputs were written
@@ -215,6 +216,7 @@ def cmd_list(_args) -> int:
 
 
 def cmd_bench(args) -> int:
+    load_mjx(with_warp=args.impl == "warp")
     from .bench import bench_forecast, print_table
     rows = bench_forecast(ensembles=args.ensemble, horizon=args.horizon,
                           control_period=args.control_period, forecast_dt=args.forecast_dt,
@@ -232,6 +234,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_compare(args) -> int:
+    load_mjx(with_warp=_settings(args.set).get("forecast_impl") == "warp")
     from .compare import CompareSpec, parse_list, parse_option_items, run_compare
     controllers = parse_list(args.controllers, "controllers")
     spec = CompareSpec(scenarios=parse_list(args.scenarios, "scenarios"),

@@ -252,7 +252,8 @@ def run_compare(spec: CompareSpec, out: str | None = None, progress: bool = True
 
     if engine is not None:
         done = {}
-        payloads = [(cfg.to_dict(), str(root / "runs" / run_name(cfg))) for cfg in configs]
+        warp = any(cfg.forecast_impl == "warp" for cfg in configs)
+        payloads = [(cfg.to_dict(), str(root / "runs" / run_name(cfg)), warp) for cfg in configs]
         for i, metrics, error in engine.run(fly_in_worker, payloads, progress=progress,
                                             desc="compare"):
             if error:                   # the grid's other runs go on; this one is named

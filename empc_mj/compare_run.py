@@ -59,12 +59,15 @@ def fly(cfg, vehicle, run_dir: Path, bar=None) -> dict:
     return m
 
 
-def fly_in_worker(config_dict: dict, run_dir: str) -> dict:
+def fly_in_worker(config_dict: dict, run_dir: str, mjx_warp: bool = True) -> dict:
     """``fly`` in a Ray worker: the process settings the command line applies, the config
-    rebuilt, the model loaded; a folder a failed attempt left is moved aside first."""
+    rebuilt, the model loaded; a folder a failed attempt left is moved aside first.
+    ``mjx_warp``: the worker's MJX takes MuJoCo Warp (``runtime.load_mjx``)."""
     from .config import RunConfig
     from .model import analyse
-    from .runtime import enable_compilation_cache, single_threaded_blas, use_cpu_cores
+    from .runtime import (enable_compilation_cache, load_mjx, single_threaded_blas,
+                          use_cpu_cores)
+    load_mjx(with_warp=mjx_warp)
     from .sweep import set_aside
     use_cpu_cores()
     enable_compilation_cache()

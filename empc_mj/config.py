@@ -121,7 +121,7 @@ class RunConfig:
             bad(f"switch_mae must be positive or null, got {self.switch_mae!r}")
         if not isinstance(self.controller_options, dict):
             bad("controller_options must be a JSON object")
-        from .forecast import IMPLS, INTEGRATORS
+        from .forecast_spec import IMPLS, INTEGRATORS
         if self.forecast_integrator not in INTEGRATORS:
             bad(f"forecast_integrator must be one of {', '.join(INTEGRATORS)}, "
                 f"got {self.forecast_integrator!r}")
@@ -142,7 +142,7 @@ class RunConfig:
         return self
 
     def _validate_tracking(self, bad) -> None:
-        from .forecast import ForecastSpec
+        from .forecast_spec import ForecastSpec
         from .references import Reference
         if self.trajectory is not None:
             if self.waypoints or self.switch_mae is not None:

@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import io
-from dataclasses import dataclass
 from typing import Callable
 
 import jax
@@ -38,8 +37,8 @@ from .dynamics import make_qacc
 from .errors import UserError
 from .integrate import TABLEAUS, JointLayout, rk_step
 from .model import Vehicle
-from .plant import steps_per_period
-from .runtime import member_mesh
+from .forecast_spec import IMPLS, INTEGRATORS, ForecastSpec  # noqa: F401  (re-exported)
+from .runtime import load_mjx, member_mesh
 from .state import free_joint_to_state
 
 
@@ -60,65 +59,6 @@ def loops_stages(members: int) -> bool:
     choice on the CPU backend, above)."""
     return jax.default_backend() == "cpu" and members <= STAGE_LOOP_MAX_E
 
-IMPLS = ("jax", "warp")   # MJX implementations the forecast runs on (ForecastSpec.impl)
-INTEGRATORS = (*TABLEAUS, "mjx")   # ForecastSpec.integrator
-
-
-@dataclass(frozen=True)
-class ForecastSpec:
-    """What fixes a compiled forecast: the integration grid and the horizon.
-
-    The grid: steps of at most ``max_dt`` that end on period boundaries. With ``max_dt`` below
-    two periods, ``substeps`` whole steps cover each period and a state is kept every period;
-    a longer ``max_dt`` takes one step over ``periods_per_step`` whole periods (the largest
-    number that fits in ``max_dt`` and divides the horizon), keeping the state at each step's
-    end: (E, ``outputs``, 12) in all.
-    """
-
-    control_period: float   # s, one period of the zero-order hold
-    periods: int            # N, horizon = N * control_period
-    max_dt: float           # s, the forecast's largest integrator step
-    integrator: str = "rk4"   # "rk4", "rk6": integrate.TABLEAUS; "mjx": mjx.step, the model's
-    dynamics: str = "lean"    # rk4/rk6 only. "lean": dynamics.smooth_qacc; "forward": mjx.forward
-    unroll: int = 1           # outputs per iteration of the compiled loop (lax.scan's unroll)
-    impl: str = "jax"         # MJX implementation; "warp" (MuJoCo Warp) runs integrator "mjx" only
-
-    @property
-    def periods_per_step(self) -> int:
-        fits = int(self.max_dt / self.control_period + 1e-9)
-        return max([k for k in range(1, min(fits, self.periods) + 1) if self.periods % k == 0],
-                   default=1)
-
-    @property
-    def outputs(self) -> int:
-        """States kept per member: one at the end of every ``periods_per_step`` periods."""
-        return self.periods // self.periods_per_step
-
-    @property
-    def _grid(self) -> tuple[int, float]:
-        """(integrator steps per kept state, their length): whole steps within a period, or one
-        step over ``periods_per_step`` periods."""
-        k = self.periods_per_step
-        if k == 1:
-            return steps_per_period(self.max_dt, self.control_period)
-        return 1, k * self.control_period
-
-    @property
-    def substeps(self) -> int:
-        """Integrator steps per kept state (per period when ``periods_per_step`` is 1)."""
-        return self._grid[0]
-
-    @property
-    def steps(self) -> int:
-        return self.outputs * self.substeps
-
-    @property
-    def dt(self) -> float:
-        return self._grid[1]
-
-    @property
-    def horizon(self) -> float:
-        return self.periods * self.control_period
 
 
 def mjx_overrides(model: mujoco.MjModel) -> list[str]:
@@ -166,6 +106,9 @@ def put_forecast_model(model: mujoco.MjModel, spec: ForecastSpec, path: str):
                         "use integrator 'mjx'")
     if warp and importlib.util.find_spec("warp") is None:
         raise UserError("forecast impl 'warp' needs warp-lang: pip install 'empc-mj[warp]'")
+    if warp and not load_mjx(with_warp=True):
+        raise UserError("forecast impl 'warp': MJX was imported without MuJoCo Warp in this "
+                        "process (runtime.load_mjx); run it in a process of its own")
     if warp:
         import warp as wp
         wp.config.log_level = wp.LOG_WARNING   # no line per module on stdout (bench --json's)
@@ -259,14 +202,20 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec, parametric: bool = False
         return states                                        # (outputs, 12)
 
     def members(qpos, qvel, U, loop):       # (E', nu) or ((E', nu), (E', 11)) -> (E', outputs, 12)
-        one = ((lambda u: member(qpos, qvel, u, None, loop)) if not parametric  # noqa: E731
-               else lambda up: member(qpos, qvel, up[0], up[1], loop))
+        one = ((lambda b: member(b[0], b[1], b[2], None, loop)) if not parametric  # noqa: E731
+               else lambda b: member(b[0], b[1], b[2][0], b[2][1], loop))
         n = (U if not parametric else U[0]).shape[0]
+        # The shared initial state enters batched, as the loops' carry would become: vmap then
+        # batches each loop's body once, where a carry that starts unbatched has it batched
+        # twice at every level of nesting (8 times for the stage loop's dynamics); the same
+        # program, a fraction of the trace.
+        batch = (jnp.broadcast_to(qpos, (n, *qpos.shape)), jnp.broadcast_to(qvel, (n, *qvel.shape)),
+                 U)
         if jax.default_backend() == "cpu" and n > CPU_BATCH:
             # XLA's CPU runtime was seen to stall (idle, never returning) on this forecast at
             # E >= ~4000; batches of CPU_BATCH members run fine and no slower per member.
-            return jax.lax.map(one, U, batch_size=CPU_BATCH)
-        return jax.vmap(one)(U)
+            return jax.lax.map(one, batch, batch_size=CPU_BATCH)
+        return jax.vmap(one)(batch)
 
     def forecast(qpos, qvel, U, phys=None):
         # float32 unless x64 is enabled; MuJoCo Warp computes in float32 only

@@ -129,7 +129,9 @@ def rk_step(qacc, layout: JointLayout, data, dt: float, loop_stages: bool = Fals
             kq, kv, sq, sv = carry
             kq, kv = f(q0 + nodes[i] * dt * kq, v0 + nodes[i] * dt * kv)
             return kq, kv, sq + weights[i] * kq, sv + weights[i] * kv
-        zq, zv = jnp.zeros_like(q0), jnp.zeros_like(v0)
+        # Zeros made from the state (x - x is +0 for finite x), so that under vmap the carry
+        # is batched from the start and the loop's body is batched once, not twice.
+        zq, zv = q0 - q0, v0 - v0
         _, _, sq, sv = jax.lax.fori_loop(0, tab.stages, stage, (zq, zv, zq, zv))
         return data.replace(qpos=layout.normalise(q0 + dt * sq), qvel=v0 + dt * sv)
 
@@ -142,7 +144,8 @@ def rk_step(qacc, layout: JointLayout, data, dt: float, loop_stages: bool = Fals
             Kq, Kv = K                                          # (s, nq), (s, nv); rows >= i 0
             kq, kv = f(q0 + dt * (A[i] @ Kq), v0 + dt * (A[i] @ Kv))
             return Kq.at[i].set(kq), Kv.at[i].set(kv)
-        zeros = (jnp.zeros((s, *q0.shape), q0.dtype), jnp.zeros((s, *v0.shape), v0.dtype))
+        zeros = (jnp.broadcast_to(q0 - q0, (s, *q0.shape)),              # batched, as above
+                 jnp.broadcast_to(v0 - v0, (s, *v0.shape)))
         Kq, Kv = jax.lax.fori_loop(0, s, stage, zeros)
         return data.replace(qpos=layout.normalise(q0 + dt * (b @ Kq)), qvel=v0 + dt * (b @ Kv))
 

@@ -53,6 +53,32 @@ def use_cpu_cores(count: int | None = None) -> int:
     return len(jax.devices("cpu"))
 
 
+def load_mjx(with_warp: bool) -> bool:
+    """Import MuJoCo's MJX in this process, with MuJoCo Warp only ``with_warp``; returns
+    whether MJX has Warp.
+
+    MJX imports MuJoCo Warp whenever it is installed (the ``warp`` extra), ~5 s of a process's
+    start that a forecast on MJX's JAX implementation never uses. The command line knows its
+    runs' ``forecast_impl`` before anything imports MJX and calls this first. The first import
+    decides: once MJX is in, this changes nothing (a library user's plain import takes Warp,
+    as MJX does)."""
+    import contextlib
+    import io
+    import sys
+    if "mujoco.mjx" not in sys.modules:
+        hide = not with_warp and "warp" not in sys.modules
+        if hide:
+            sys.modules["warp"] = None              # `import warp` fails inside MJX alone
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):   # MJX's notice that warp is absent
+                from mujoco import mjx  # noqa: F401
+        finally:
+            if hide:
+                del sys.modules["warp"]
+    from mujoco.mjx import warp as mjx_warp
+    return bool(mjx_warp.WARP_INSTALLED)
+
+
 def member_mesh(ensemble: int):
     """The mesh the forecast splits its E members over (padded to a multiple of its size), or
     None for one device: all of the CPU backend's devices when there are several and E gives

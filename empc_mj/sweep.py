@@ -29,12 +29,14 @@ COMPLETE = ("config.json", "trajectory.npz", "metrics.json")   # what a finished
 
 # --- a task, in a Ray worker -------------------------------------------------------------
 
-def fly_row(config_dict: dict, run_dir: str) -> dict:
+def fly_row(config_dict: dict, run_dir: str, mjx_warp: bool = True) -> dict:
     """One run as ``empc-mj run`` flies it (quietly), into ``run_dir``; returns its metrics.
-    A folder a failed attempt left is moved aside first, never overwritten."""
+    A folder a failed attempt left is moved aside first, never overwritten. ``mjx_warp``: the
+    worker's MJX takes MuJoCo Warp (``runtime.load_mjx``; any row of the sweep that uses it)."""
     from .config import RunConfig
+    from .runtime import enable_compilation_cache, load_mjx, single_threaded_blas, use_cpu_cores
+    load_mjx(with_warp=mjx_warp)
     from .runner import execute
-    from .runtime import enable_compilation_cache, single_threaded_blas, use_cpu_cores
     use_cpu_cores()                 # $EMPC_MJ_CPU_DEVICES, this task's share (ray_engine)
     enable_compilation_cache()
     set_aside(Path(run_dir))
@@ -141,7 +143,9 @@ def run_sweep(spec: SweepSpec, out: str, *, workers: int | None = None,
                        {**document, "rows": [r for r in results if r is not None]})
 
         save()
-        payloads = [(rows[i].config.to_dict(), str(root / "runs" / rows[i].name)) for i in todo]
+        warp = any(row.config.forecast_impl == "warp" for row in rows)
+        payloads = [(rows[i].config.to_dict(), str(root / "runs" / rows[i].name), warp)
+                    for i in todo]
         for k, metrics, error in engine.run(fly_row, payloads, progress=progress, desc="sweep"):
             i = todo[k]
             results[i] = result_row(rows[i], root / "runs" / rows[i].name, root, metrics,

@@ -109,16 +109,45 @@ def test_empc_options_have_one_route():
 
 def test_config_validation_imports_no_controller():
     """``RunConfig`` is plain data: loading and validating one (in a fresh process) imports no
-    controller module; the controller checks its own options when it is built."""
+    controller module, and not MJX (so that the command line can choose how MJX is imported,
+    ``runtime.load_mjx``); the controller checks its own options when it is built."""
     code = ("import sys; from empc_mj.config import RunConfig; from empc_mj.scenarios import "
-            "default_config; RunConfig.from_dict(default_config('climb').to_dict()); "
-            "print(' '.join(sorted(m for m in sys.modules if m.startswith('empc_mj'))))")
+            "default_config; [RunConfig.from_dict(default_config(s).to_dict()) for s in "
+            "('climb', 'figure8', 'hover-wind')]; "
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith(('empc_mj', 'mujoco')))))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     loaded = set(proc.stdout.split())
     assert "empc_mj.config" in loaded
     assert not loaded & {"empc_mj.controller", "empc_mj.controllers", "empc_mj.controller_base",
-                         "empc_mj.cycle_call", "empc_mj.baselines"}, loaded
+                         "empc_mj.cycle_call", "empc_mj.baselines", "empc_mj.forecast",
+                         "mujoco.mjx"}, loaded
+
+
+def test_mjx_without_warp_where_no_run_needs_it():
+    """``load_mjx(with_warp=False)``, as ``run`` calls it for a forecast on MJX's JAX
+    implementation, imports MJX without MuJoCo Warp (fresh process); a forecast on Warp is then
+    one line saying why, and ``import warp`` itself still works. With the warp extra, a plain
+    ``load_mjx(True)`` has Warp."""
+    code = ("import sys; from empc_mj.runtime import load_mjx; print(load_mjx(with_warp=False), "
+            "'warp' in sys.modules); from empc_mj.forecast import ForecastSpec, make_forecast; "
+            "from empc_mj.model import DEFAULT_MODEL, analyse; from empc_mj.errors import "
+            "UserError\ntry:\n make_forecast(analyse(DEFAULT_MODEL), ForecastSpec(0.25, 4, "
+            "0.05, integrator='mjx', impl='warp'))\nexcept UserError as e: print(e)\n"
+            "import importlib.util\nif importlib.util.find_spec('warp'): import warp")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    first, *rest = proc.stdout.splitlines()
+    assert first == "False False"
+    import importlib.util
+    if importlib.util.find_spec("warp") is None:
+        assert rest == ["forecast impl 'warp' needs warp-lang: pip install 'empc-mj[warp]'"]
+        return
+    assert len(rest) == 1 and "MJX was imported without MuJoCo Warp" in rest[0], rest
+    with_warp = subprocess.run([sys.executable, "-c", "from empc_mj.runtime import load_mjx; "
+                                "print(load_mjx(with_warp=True))"],
+                               capture_output=True, text=True)
+    assert with_warp.stdout.split() == ["True"], with_warp.stderr
 
 
 def test_figures_command_redraws_a_run(short_run, tmp_path, capsys):

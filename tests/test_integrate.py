@@ -60,20 +60,34 @@ def test_quat_rate_matches_mujoco_integration():
 @functools.lru_cache(maxsize=None)
 def chain():
     """The free/hinge/ball chain: (MjModel, mjx model, joint layout, jitted step ``step(dx, h,
-    method)``), shared by the tests below so that each scheme compiles once. The stages run as
+    method)``, one ``mjx.Data`` of it), shared by the tests below so that each scheme compiles once. The stages run as
     a loop, as the CPU forecast runs them up to 2048 members; the unrolled stages equal the
     loop to round-off (test_forecast.py) and meet the plant (test_forecast_grid.py)."""
     m = mujoco.MjModel.from_xml_string(XML)
     mx, layout = mjx.put_model(m), JointLayout(m)
     step = jax.jit(lambda dd, h, method: rk_step(make_qacc(mx), layout, dd, h, True, method),
                    static_argnames="method")
-    return m, mx, layout, step
+    return m, mx, layout, step, mjx.make_data(mx)
 
 
-def chain_data(mx, qpos, qvel, ctrl):
-    return mjx.make_data(mx).replace(qpos=np.asarray(qpos, np.float32),
-                                     qvel=np.asarray(qvel, np.float32),
-                                     ctrl=np.asarray(ctrl, np.float32))
+def chain_data(qpos, qvel, ctrl):
+    """The chain's ``mjx.Data`` at (qpos, qvel, ctrl), always from one ``make_data``: MJX keeps
+    static arrays in the data's pytree, and a new ``make_data`` (or a step's output) carries
+    them as new objects, which ``jit`` would compile again for."""
+    return chain()[4].replace(qpos=np.asarray(qpos, np.float32),
+                              qvel=np.asarray(qvel, np.float32),
+                              ctrl=np.asarray(ctrl, np.float32))
+
+
+def steps_on(dx, step, n, h, method):
+    """``n`` steps from ``dx``, each from ``dx`` with the last (qpos, qvel) as host arrays: the
+    input stays ``dx``'s pytree (``chain_data``) with the same kind of arrays, so that each
+    scheme compiles once (a step's output, placed on a device, would be compiled for again)."""
+    q, v = dx.qpos, dx.qvel
+    for _ in range(n):
+        out = step(dx.replace(qpos=q, qvel=v), h, method)
+        q, v = np.asarray(out.qpos), np.asarray(out.qvel)
+    return dx.replace(qpos=q, qvel=v)
 
 
 QVEL0 = np.array([0.3, -0.1, 0.2, 0.5, -0.4, 0.8, 1.5, 2.0, -1.0, 0.5])   # spinning, swinging
@@ -82,12 +96,12 @@ QVEL0 = np.array([0.3, -0.1, 0.2, 0.5, -0.4, 0.8, 1.5, 2.0, -1.0, 0.5])   # spin
 def test_rk4_step_matches_c_rk4_on_free_ball_hinge():
     """40 steps of 10 ms from a spinning, swinging state: qpos and qvel within 1e-5 (relative
     above unit magnitude) of C MuJoCo's RK4 (both fourth order; float32 round-off ~1e-6)."""
-    m, mx, _, step = chain()
+    m, _, _, step, _ = chain()
     d = mujoco.MjData(m)
     d.qvel[:], d.ctrl[:] = QVEL0, 0.3
-    dx = chain_data(mx, d.qpos, d.qvel, d.ctrl)
+    dx = chain_data(d.qpos, d.qvel, d.ctrl)
     for _ in range(40):
-        dx = step(dx, np.float32(m.opt.timestep), "rk4")
+        dx = steps_on(dx, step, 1, np.float32(m.opt.timestep), "rk4")
         mujoco.mj_step(m, d)
     np.testing.assert_allclose(np.asarray(dx.qpos), d.qpos, atol=1e-5)
     np.testing.assert_allclose(np.asarray(dx.qvel), d.qvel, rtol=1e-5, atol=1e-5)
@@ -125,7 +139,7 @@ def test_rk6_step_against_a_fine_c_rk4_reference():
     against C MuJoCo's RK4 at 0.1 ms (float64, converged): qpos within 1e-4 (measured 2.7e-5)
     and qvel within 2e-4 relative above unit magnitude (6.6e-5); RK4 on the same grid is ~40x
     further off (1.0e-3), so this is the sixth-order scheme at work, not a lucky grid."""
-    m, mx, _, step = chain()
+    m, _, _, step, _ = chain()
     fine = mujoco.MjModel.from_xml_string(XML)
     fine.opt.timestep = 1e-4
     ref = mujoco.MjData(fine)
@@ -133,9 +147,8 @@ def test_rk6_step_against_a_fine_c_rk4_reference():
     mujoco.mj_step(fine, ref, nstep=4000)
     err = {}
     for method in ("rk6", "rk4"):
-        dx = chain_data(mx, m.qpos0, QVEL0, np.full(m.nu, 0.3))
-        for _ in range(8):
-            dx = step(dx, np.float32(0.05), method)
+        dx = steps_on(chain_data(m.qpos0, QVEL0, np.full(m.nu, 0.3)), step, 8,
+                      np.float32(0.05), method)
         err[method] = (np.abs(np.asarray(dx.qpos) - ref.qpos).max(),
                        (np.abs(np.asarray(dx.qvel) - ref.qvel) / np.maximum(1, np.abs(ref.qvel))).max())
     print(f"0.4 s at 50 ms steps vs C RK4 at 0.1 ms (qpos, qvel): {err}")

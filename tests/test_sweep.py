@@ -6,14 +6,16 @@ configuration's checks (it needs the model to be found wrong) and raises when th
 world: a task made to fail, through the path any run takes. Its rows are reported failed while
 the others finish.
 
-Each row's metrics equal those of the same ``empc-mj run`` flown alone in this process, bit for
-bit, except the wall-clock measurements (wall_time_s, real_time_factor, compile_time_s,
+Each row's metrics equal those of the same ``empc-mj run`` flown alone, in a process with a
+task's CPU devices, bit for bit, except the wall-clock measurements (wall_time_s, real_time_factor, compile_time_s,
 solve_time_ms_*), which no two runs share.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 import sys
 
 import pytest
@@ -21,7 +23,7 @@ import pytest
 pytest.importorskip("ray")
 
 from empc_mj.cli import main  # noqa: E402
-from empc_mj.ray_engine import RayEngine  # noqa: E402
+from empc_mj.ray_engine import RayEngine, devices_per_task  # noqa: E402
 
 WALL_CLOCK = ("wall_time_s", "real_time_factor", "compile_time_s", "solve_time_ms_median",
               "solve_time_ms_p99")
@@ -33,15 +35,21 @@ SWEEP = ["sweep", "--scenarios", "climb", "--controllers", "empc", "--seeds", "1
 
 @pytest.fixture(scope="module")
 def alone(tmp_path_factory):
-    """The grid's flown rows as ``empc-mj run`` alone in this process, {mass: run folder}. Flown
-    first: the cycle they compile goes to the session's compilation cache, where the Ray
-    workers find it (they trace it, and load rather than compile it)."""
+    """The grid's flown rows as ``empc-mj run`` alone, {mass: run folder}: each in a process of
+    its own with the CPU devices a Ray task of this sweep gets (``devices_per_task``). Flown
+    first, one after the other: the first compiles the cycle into the session's compilation
+    cache, where the second and then the Ray workers find it (they trace it, and load rather
+    than compile it; two workers compiling it side by side on two cores took ~45 s each)."""
     base, folders = tmp_path_factory.mktemp("alone"), {}
+    env = {**os.environ, "EMPC_MJ_CPU_DEVICES": str(devices_per_task(2, None))}
     for mass in (1.0, 1.2):
         folders[mass] = base / f"alone-{mass}"
-        assert main(["run", "climb", "--duration", "1.5", "-E", "16", "--no-record",
-                     "--no-figures", "-q", "--set", f"plant_scale={json.dumps({'mass': mass})}",
-                     "--out", str(folders[mass])]) == 0
+        proc = subprocess.run([sys.executable, "-m", "empc_mj.cli", "run", "climb", "--duration",
+                               "1.5", "-E", "16", "--no-record", "--no-figures", "-q", "--set",
+                               f"plant_scale={json.dumps({'mass': mass})}",
+                               "--out", str(folders[mass])], env=env, capture_output=True,
+                              text=True)
+        assert proc.returncode == 0, proc.stderr
     return folders
 
 
