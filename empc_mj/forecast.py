@@ -60,7 +60,6 @@ def loops_stages(members: int) -> bool:
     return jax.default_backend() == "cpu" and members <= STAGE_LOOP_MAX_E
 
 
-
 def mjx_overrides(model: mujoco.MjModel) -> list[str]:
     """Make ``model`` usable by MJX in place; one line per change, for the user.
 
@@ -209,8 +208,8 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec, parametric: bool = False
         # batches each loop's body once, where a carry that starts unbatched has it batched
         # twice at every level of nesting (8 times for the stage loop's dynamics); the same
         # program, a fraction of the trace.
-        batch = (jnp.broadcast_to(qpos, (n, *qpos.shape)), jnp.broadcast_to(qvel, (n, *qvel.shape)),
-                 U)
+        batch = (jnp.broadcast_to(qpos, (n, *qpos.shape)),
+                 jnp.broadcast_to(qvel, (n, *qvel.shape)), U)
         if jax.default_backend() == "cpu" and n > CPU_BATCH:
             # XLA's CPU runtime was seen to stall (idle, never returning) on this forecast at
             # E >= ~4000; batches of CPU_BATCH members run fine and no slower per member.

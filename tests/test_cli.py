@@ -114,7 +114,8 @@ def test_config_validation_imports_no_controller():
     code = ("import sys; from empc_mj.config import RunConfig; from empc_mj.scenarios import "
             "default_config; [RunConfig.from_dict(default_config(s).to_dict()) for s in "
             "('climb', 'figure8', 'hover-wind')]; "
-            "print(' '.join(sorted(m for m in sys.modules if m.startswith(('empc_mj', 'mujoco')))))")
+            "print(' '.join(sorted(m for m in sys.modules "
+            "if m.startswith(('empc_mj', 'mujoco')))))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     loaded = set(proc.stdout.split())

@@ -60,9 +60,10 @@ def test_quat_rate_matches_mujoco_integration():
 @functools.lru_cache(maxsize=None)
 def chain():
     """The free/hinge/ball chain: (MjModel, mjx model, joint layout, jitted step ``step(dx, h,
-    method)``, one ``mjx.Data`` of it), shared by the tests below so that each scheme compiles once. The stages run as
-    a loop, as the CPU forecast runs them up to 2048 members; the unrolled stages equal the
-    loop to round-off (test_forecast.py) and meet the plant (test_forecast_grid.py)."""
+    method)``, one ``mjx.Data`` of it), shared by the tests below so that each scheme compiles
+    once. The stages run as a loop, as the CPU forecast runs them up to 2048 members; the
+    unrolled stages equal the loop to round-off (test_forecast.py) and meet the plant
+    (test_forecast_grid.py)."""
     m = mujoco.MjModel.from_xml_string(XML)
     mx, layout = mjx.put_model(m), JointLayout(m)
     step = jax.jit(lambda dd, h, method: rk_step(make_qacc(mx), layout, dd, h, True, method),

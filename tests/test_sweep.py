@@ -7,8 +7,8 @@ world: a task made to fail, through the path any run takes. Its rows are reporte
 the others finish.
 
 Each row's metrics equal those of the same ``empc-mj run`` flown alone, in a process with a
-task's CPU devices, bit for bit, except the wall-clock measurements (wall_time_s, real_time_factor, compile_time_s,
-solve_time_ms_*), which no two runs share.
+task's CPU devices, bit for bit, except the wall-clock measurements (wall_time_s,
+real_time_factor, compile_time_s, solve_time_ms_*), which no two runs share.
 """
 
 from __future__ import annotations
