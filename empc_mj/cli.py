@@ -80,7 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("compare", help="EMPC vs the sampling baselines and NMPC over seeds; "
                        "writes runs/compare-<timestamp>/ (table.md, results.json, plots)")
-    c.add_argument("--scenarios", default="climb,waypoints", help="comma-separated scenarios")
+    c.add_argument("--scenarios", default="all",
+                   help="comma-separated scenarios, or all (the default: every scenario)")
     c.add_argument("--controllers", default="empc,mppi,ps,cem,nmpc",
                    help="comma-separated controllers")
     c.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per scenario x controller")
@@ -104,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sweep", help="a campaign on Ray: scenarios x models x controllers x "
                        "grid x seeds, each run as `run` flies it; writes DIR/ (results.json, "
                        "table.md, plots)")
-    s.add_argument("--scenarios", required=True, help="comma-separated scenarios")
+    s.add_argument("--scenarios", required=True,
+                   help="comma-separated scenarios, or all (every scenario)")
     s.add_argument("--controllers", default="empc", help="comma-separated controllers")
     s.add_argument("--models", help="comma-separated MJCF files (default: each scenario's)")
     s.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 per grid point")
@@ -137,6 +139,14 @@ def _settings(items) -> dict:
             raise UserError(f"--set expects KEY=VALUE, got {item!r}")
         settings[key] = _json_value(value)
     return settings
+
+
+def scenario_list(text: str, command: str) -> list[str]:
+    """--scenarios: comma-separated names, or ``all`` for every registered scenario."""
+    from .compare import parse_list
+    from .scenarios import SCENARIOS
+    names = parse_list(text, "scenarios", command)
+    return list(SCENARIOS) if names == ["all"] else names
 
 
 def _resolve_config(args):
@@ -237,7 +247,7 @@ def cmd_compare(args) -> int:
     load_mjx(with_warp=_settings(args.set).get("forecast_impl") == "warp")
     from .compare import CompareSpec, parse_list, parse_option_items, run_compare
     controllers = parse_list(args.controllers, "controllers")
-    spec = CompareSpec(scenarios=parse_list(args.scenarios, "scenarios"),
+    spec = CompareSpec(scenarios=scenario_list(args.scenarios, "compare"),
                        controllers=controllers, seeds=args.seeds, model=args.model,
                        duration=args.duration, ensemble=args.ensemble,
                        options=parse_option_items(args.option, controllers),
@@ -265,7 +275,7 @@ def cmd_sweep(args) -> int:
     import_ray()                        # no Ray: how to install it, before anything else
     models = parse_list(args.models, "models", "sweep") if args.models else [None]
     controllers = parse_list(args.controllers, "controllers", "sweep")
-    spec = SweepSpec(scenarios=parse_list(args.scenarios, "scenarios", "sweep"),
+    spec = SweepSpec(scenarios=scenario_list(args.scenarios, "sweep"),
                      controllers=controllers, options=parse_option_items(args.option, controllers),
                      seeds=args.seeds, models=models, grid=parse_grid_items(args.grid),
                      duration=args.duration, ensemble=args.ensemble,

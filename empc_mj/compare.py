@@ -36,6 +36,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .compare_plots import plot_scenario
+from .compare_rank import ranks, ranks_markdown
 from .errors import UserError
 
 # Quantities in the tables: key, column header, format, scenarios it applies to ("single":
@@ -146,7 +147,8 @@ def table_markdown(results: dict) -> str:
              "dynamics: one shooting trajectory per solver iteration. Cycle time: median "
              "wall time between cycles after the first (compile), plant step included. Solve "
              "time: the controller's step alone (median, 99th percentile over the cycles); "
-             "solves converged: the fraction of nmpc's cycles whose solve converged.", ""]
+             "solves converged: the fraction of nmpc's cycles whose solve converged. "
+             "'success': runs both ok and held.", ""]
     for scen, block in results["summary"].items():
         info = results["scenarios"][scen]
         lines += [f"## {scen}", "",
@@ -156,17 +158,18 @@ def table_markdown(results: dict) -> str:
                   f"compute budget {info['budget']} (rollouts per cycle × horizon steps) for "
                   "every sampling controller.", ""]
         qs = quantity_keys(info["kind"])
-        lines.append(f"| controller | options | runs ok | held (< {NEAR_M:g} m at end) | budget | "
-                     + " | ".join(q[1] for q in qs) + " |")
-        lines.append("|---" * (5 + len(qs)) + "|")
+        lines.append(f"| controller | options | runs ok | held (< {NEAR_M:g} m at end) | "
+                     "success | budget | " + " | ".join(q[1] for q in qs) + " |")
+        lines.append("|---" * (6 + len(qs)) + "|")
         for ctrl, row in block.items():
             opts = json.dumps(row["options"], sort_keys=True) if row["options"] else "defaults"
             cells = [format_cell(row[q[0]], q[2], q[0]) for q in qs]
             lines.append(f"| {ctrl} | `{opts}` | {row['ok']}/{row['runs']} | "
-                         f"{row['held']}/{row['runs']} | {row['budget']} | "
+                         f"{row['held']}/{row['runs']} | {row['success']}/{row['runs']} | "
+                         f"{row['budget']} | "
                          + " | ".join(cells) + " |")
         lines.append("")
-    return "\n".join(lines)
+    return "\n".join(lines + ranks_markdown(results))
 
 
 # --- the grid ----------------------------------------------------------------------------------
@@ -309,15 +312,22 @@ def assemble(spec: CompareSpec, configs: list, runs: list) -> dict:
             if not cell:
                 continue
             row = {"runs": len(cell), "ok": sum(r["metrics"]["status"] == "ok" for r in cell),
-                   "held": sum(_finite(r["metrics"].get("final_pos_err_m"))
-                               and r["metrics"]["final_pos_err_m"] < NEAR_M for r in cell),
+                   "held": sum(map(held, cell)),
+                   "success": sum(r["metrics"]["status"] == "ok" and held(r) for r in cell),
                    "options": cell[0]["options"],
                    "budget": "{} × {}".format(*compute_budget(
                        next(c for c in configs if (c.scenario, c.controller) == (scen, ctrl))))}
             for key, *_ in QUANTITIES:
                 row[key] = summarise([r["metrics"].get(key) for r in cell])
             summary[scen][ctrl] = row
-    return {"spec": spec.to_dict(), "scenarios": scenarios, "runs": runs, "summary": summary}
+    results = {"spec": spec.to_dict(), "scenarios": scenarios, "runs": runs, "summary": summary}
+    return {**results, "ranks": ranks(results)}
+
+
+def held(run: dict) -> bool:
+    """Whether a run ended within ``NEAR_M`` of the goal in force."""
+    err = run["metrics"].get("final_pos_err_m")
+    return _finite(err) and err < NEAR_M
 
 
 def write_outputs(root: Path, results: dict, runs: list, vehicles: dict) -> list[Path]:

@@ -47,12 +47,11 @@ def controller_params(config):
                         f"{config.cycles} control cycles; at most {MAX_CYCLE_INDEX} (the cycle "
                         "index travels exactly in float32)")
     cls = CONTROLLERS[config.controller]
-    if not issubclass(cls, SamplingController) and (config.objective != "terminal"
-                                                     or config.control_knots != 1):
-        raise UserError(f"invalid configuration: objective trajectory and control_knots > 1 "
-                        f"are the sampling controllers' ({', '.join(sampling_controllers())}); "
-                        f"controller {config.controller} takes a terminal goal and plans its "
-                        "own commands")
+    if not issubclass(cls, SamplingController) and config.control_knots not in (
+            1, config.horizon_steps):
+        raise UserError(f"invalid configuration: controller {config.controller} plans one "
+                        f"command per period; control_knots must be 1 or horizon_steps "
+                        f"({config.horizon_steps}), got {config.control_knots}")
     if config.estimator != "none" and not issubclass(cls, SamplingController):
         raise UserError(f"invalid configuration: controller {config.controller} plans on the "
                         "host and takes no estimator; use estimator none, or a controller on "

@@ -6,6 +6,8 @@ The optimal control problem, on EMPC's horizon (N = ``horizon_steps`` periods of
 
     min over x_0..x_N, u_0..u_{N-1} of
         1/2 ||x_N - z||^2_{C_zz^-1} + 1/2 sum_k ||u_k - u_{k-1}||^2_{C_uu^-1}
+    (with ``objective: trajectory``, the first term is 1/2 sum_{n=1..N} ||x_n - z_n||^2_{C_zz^-1},
+    z_n the reference at the end of period n: EMPC's stacked M^traj)
     s.t.  x_0 = the measured state,  x_{k+1} = F(x_k, u_k),  lo <= u_k <= hi,
 
 with x the paper's 12 variables, F ``substeps`` RK4 steps of the rigid-body dynamics over one
@@ -80,6 +82,7 @@ class NMPCParams(ControllerParams):
                               "by one period")
     control_period: float = 0.25       # dT, from the config
     horizon_steps: int = 4             # N, from the config
+    per_period_goal: bool = False      # objective trajectory: a goal at every period's end
 
     @classmethod
     def config_defaults(cls, config) -> dict:
@@ -90,7 +93,8 @@ class NMPCParams(ControllerParams):
         casadi_module()                 # one line naming the extra when CasADi is missing
         params = super().from_config(config)
         return dataclasses.replace(params, control_period=config.control_period,
-                                   horizon_steps=config.horizon_steps)
+                                   horizon_steps=config.horizon_steps,
+                                   per_period_goal=config.objective == "trajectory")
 
 
 class NMPCState(NamedTuple):
@@ -110,6 +114,7 @@ class _Problem:
 
     solver: object       # casadi nlpsol: x0, p, lbx, ubx, lbg, ubg -> x, f, g, lam_x, lam_g
     step: object         # F(x, u) -> x after one period, for the warm start's extra interval
+    cost: object         # J(w, p): the objective the solver minimises
     lbx: np.ndarray
     ubx: np.ndarray
 
@@ -137,11 +142,14 @@ def build_problem(vehicle: Vehicle, p: NMPCParams) -> _Problem:
     lo, hi = vehicle.ctrl_lo, vehicle.ctrl_hi
     X = ca.SX.sym("X", 12, N + 1)
     V = ca.SX.sym("V", nu, N)
-    x_meas, goal, u_prev = ca.SX.sym("x0", 12), ca.SX.sym("z", 12), ca.SX.sym("u_prev", nu)
+    goals = N if p.per_period_goal else 1
+    x_meas, u_prev = ca.SX.sym("x0", 12), ca.SX.sym("u_prev", nu)
+    goal = ca.SX.sym("z", 12, goals)                                # (12, N) or (12, 1)
     U = ca.DM(lo) + ca.diag(ca.DM(hi - lo)) @ V                     # (nu, N)
     L = ca.DM(effort_weight(vehicle, p.spread.sigma0))
-    d = (X[:, N] - goal) / ca.DM(np.asarray(p.rho, float))        # whitened terminal error
-    J = 0.5 * ca.sumsqr(d)
+    rho = ca.DM(np.asarray(p.rho, float))
+    # whitened errors: the terminal state's, or every period's end against its goal
+    J = sum(0.5 * ca.sumsqr((X[:, N - goals + 1 + j] - goal[:, j]) / rho) for j in range(goals))
     gaps = [X[:, 0] - x_meas]
     for k in range(N):
         du = U[:, k] - (u_prev if k == 0 else U[:, k - 1])
@@ -150,7 +158,7 @@ def build_problem(vehicle: Vehicle, p: NMPCParams) -> _Problem:
     # in units of min(rho)^2: its gradient in metres, where the solvers' absolute tolerances
     # mean something (the minimiser is the same)
     J = J * float(np.min(p.rho)) ** 2
-    w, par = ca.vertcat(ca.vec(X), ca.vec(V)), ca.vertcat(x_meas, goal, u_prev)
+    w, par = ca.vertcat(ca.vec(X), ca.vec(V)), ca.vertcat(x_meas, ca.vec(goal), u_prev)
     g = ca.vertcat(*gaps)
     nlp = {"x": w, "p": par, "f": J, "g": g}     # vec: column after column, x_0 first
     opts = _solver_options(p)
@@ -164,7 +172,8 @@ def build_problem(vehicle: Vehicle, p: NMPCParams) -> _Problem:
     n_x = 12 * (N + 1)
     lbx = np.concatenate([np.full(n_x, -np.inf), np.zeros(nu * N)])
     ubx = np.concatenate([np.full(n_x, np.inf), np.ones(nu * N)])
-    return _Problem(solver=solver, step=F, lbx=lbx, ubx=ubx)
+    return _Problem(solver=solver, step=F, cost=ca.Function("J", [w, par], [J]), lbx=lbx,
+                    ubx=ubx)
 
 
 def _solver_options(p: NMPCParams) -> dict:
@@ -252,15 +261,19 @@ class NMPC:
         qpos, qvel = np.asarray(qpos, float), np.asarray(qvel, float)
         x0 = free_joint_to_state(qpos[v.qpos_adr:v.qpos_adr + 7],
                                  qvel[v.qvel_adr:v.qvel_adr + 6])       # (12,)
-        goal = np.asarray(goal, float)
-        # the goal's angles within pi of the measured ones: the wrapped error, smoothly
-        goal = np.where(ANGLE_MASK, x0 + wrap_angle(goal - x0), goal)
+        goal = np.array(goal, float).reshape(-1, 12)            # (1, 12) or (N, 12)
+        # each goal's angles within pi of the state before it (the measured one, then the
+        # last goal's): the wrapped error, smoothly
+        last = x0
+        for j in range(goal.shape[0]):
+            goal[j] = last = np.where(ANGLE_MASK, last + wrap_angle(goal[j] - last), goal[j])
         X0, U0 = self.initial_guess(state, x0)
         span = v.ctrl_hi - v.ctrl_lo
         w0 = np.concatenate([X0.ravel(), ((U0 - v.ctrl_lo) / span).ravel()])
         w0[12 * (N + 1):] = np.clip(w0[12 * (N + 1):], 0.0, 1.0)
         lam_x, lam_g = self.initial_duals(state)
-        sol = prob.solver(x0=w0, p=np.concatenate([x0, goal, state.center]), lbx=prob.lbx,
+        sol = prob.solver(x0=w0, p=np.concatenate([x0, goal.ravel(), state.center]),
+                          lbx=prob.lbx,
                           ubx=prob.ubx, lbg=0.0, ubg=0.0, lam_x0=lam_x, lam_g0=lam_g)
         stats = prob.solver.stats()
         w = np.asarray(sol["x"]).ravel()

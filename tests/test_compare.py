@@ -69,7 +69,7 @@ def _recompute(run_dir):
 
 
 def test_table_matches_trajectories(compare_dir):
-    table = (compare_dir / "table.md").read_text()
+    table = (compare_dir / "table.md").read_text().split("## Ranks")[0]   # the scenario's
     assert "64 × 4" in table and "budget" in table
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[1:-1]]
             for line in table.splitlines() if line.startswith(("| empc ", "| ps "))}
@@ -80,7 +80,7 @@ def test_table_matches_trajectories(compare_dir):
         row = dict(zip(columns, rows[ctrl]))
         assert row["runs ok"] == "2/2" and row["budget"] == "64 × 4"
         held = sum(r["final_pos_err_m"] < 1.0 for r in runs)
-        assert row["held (< 1 m at end)"] == f"{held}/2"
+        assert row["held (< 1 m at end)"] == f"{held}/2" and row["success"] == f"{held}/2"
         for key, title, fmt, where in QUANTITIES:
             if where not in ("single", "all"):          # the waypoints' and references'
                 assert title not in columns
@@ -134,3 +134,66 @@ def test_tracking_scenarios_get_the_tracking_columns():
     assert "tracking_rms_m" in track and "tracking_max_m" in track
     assert "settle_time_s" not in track and "waypoints_reached" not in track
     assert "tracking_rms_m" not in [q[0] for q in quantity_keys("single")]
+
+
+def _cell(runs, ok, held, success, **means):
+    row = {"runs": runs, "ok": ok, "held": held, "success": success}
+    for key, *_ in QUANTITIES:
+        m = means.get(key)
+        row[key] = {"mean": m, "std": 0.0, "n": runs if m is not None else 0, "of": runs}
+    return row
+
+
+def test_ranks_by_success_then_the_scenarios_measure():
+    """Hand-made cells: success first; then the settle time (a controller that never settles
+    behind every one that does), the RMS error breaking a tie; waypoints reached, more first;
+    equal keys share the better rank; cells without a success share theirs, however far they
+    flew; the mean rank over the scenarios ranked, and first places only where successful."""
+    from empc_mj.compare_rank import ranks, ranks_markdown
+    results = {
+        "scenarios": {"climb": {"kind": "single"}, "square": {"kind": "multi"}},
+        "summary": {
+            "climb": {
+                "a": _cell(5, 5, 5, 5, settle_time_s=14.0, rms_pos_err_m=1e-4),
+                "b": _cell(5, 5, 5, 5, settle_time_s=14.0, rms_pos_err_m=1e-5),
+                "c": _cell(5, 5, 4, 4, settle_time_s=9.0, rms_pos_err_m=1e-6),
+                "d": _cell(5, 5, 5, 5, settle_time_s=None, rms_pos_err_m=1e-7),
+            },
+            "square": {
+                "a": _cell(5, 5, 5, 5, waypoints_reached=5.0, cross_track_rms_m=3e-3),
+                "b": _cell(5, 5, 5, 5, waypoints_reached=10.0, cross_track_rms_m=9e-3),
+                "c": _cell(5, 5, 5, 5, waypoints_reached=5.0, cross_track_rms_m=3e-3),
+                "d": _cell(5, 0, 5, 0, waypoints_reached=10.0, cross_track_rms_m=1e-3),
+            },
+            "lost": {
+                "a": _cell(5, 5, 0, 0, settle_time_s=None, rms_pos_err_m=650.0),
+                "b": _cell(5, 5, 0, 0, settle_time_s=None, rms_pos_err_m=860.0),
+            }}}
+    results["scenarios"]["lost"] = {"kind": "single"}
+    r = ranks(results)
+    assert r["per_scenario"]["climb"] == {"b": 1, "a": 2, "d": 3, "c": 4}
+    assert r["per_scenario"]["square"] == {"b": 1, "a": 2, "c": 2, "d": 4}
+    assert r["per_scenario"]["lost"] == {"a": 1, "b": 1}
+    assert r["mean"] == pytest.approx({"a": 5 / 3, "b": 1.0, "c": 3.0, "d": 3.5})
+    assert r["firsts"] == {"a": 0, "b": 2, "c": 0, "d": 0}
+    assert r["scenarios"] == {"a": 3, "b": 3, "c": 2, "d": 2}
+    table = "\n".join(ranks_markdown(results))
+    rows = [line for line in table.splitlines() if line.startswith("| ") and "---" not in line]
+    assert [row.split("|")[1].strip() for row in rows[1:]] == ["b", "a", "c", "d"]
+    assert "| b | 1.00 | 2/3 | 1 | 1 | 1 |" in table
+    assert "| c | 3.00 | 0/2 | 4 | 2 | — |" in table
+
+
+def test_compare_table_ranks_its_controllers(compare_dir):
+    res = json.loads((compare_dir / "results.json").read_text())
+    assert set(res["ranks"]["per_scenario"]["climb"]) == {"empc", "ps"}
+    assert "## Ranks" in (compare_dir / "table.md").read_text()
+    for row in res["summary"]["climb"].values():
+        assert row["success"] <= min(row["ok"], row["held"])
+
+
+def test_all_scenarios_is_every_registered_one():
+    from empc_mj.cli import scenario_list
+    from empc_mj.scenarios import SCENARIOS
+    assert scenario_list("all", "compare") == list(SCENARIOS)
+    assert scenario_list("climb, waypoints", "compare") == ["climb", "waypoints"]

@@ -247,3 +247,63 @@ def test_goal_angles_are_wrapped():
     a = c.step(c.init(), qpos, qvel, goal, None)[0]
     b = c.step(c.init(), qpos, qvel, turned, None)[0]
     np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_trajectory_objective_is_the_stacked_sum_over_periods():
+    """With ``objective: trajectory`` the NLP's cost is, by hand in NumPy,
+    min(rho)^2 [1/2 sum_{n=1..N} ||(x_n - z_n) / rho||^2 + 1/2 sum_k ||L (u_k - u_{k-1})||^2]
+    at any point w = [x_0..x_N, v_0..v_{N-1}] (commands scaled to their ranges) and parameter
+    [x_meas, z_1..z_N, u_prev]: each period's end meets its own goal, in the order given."""
+    from empc_mj.nmpc import effort_weight
+    cfg = default_config("circle").replace(controller="nmpc", record=False, figures=False)
+    v = analyse(cfg.model)
+    c = build_controller(cfg, v)
+    N, nu = cfg.horizon_steps, v.nu
+    assert c.params.per_period_goal and N == 8
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(N + 1, 12))
+    Vs = rng.uniform(size=(N, nu))
+    Z = rng.normal(size=(N, 12))
+    x_meas, u_prev = rng.normal(size=12), rng.uniform(v.ctrl_lo, v.ctrl_hi)
+    w = np.concatenate([X.ravel(), Vs.ravel()])
+    par = np.concatenate([x_meas, Z.ravel(), u_prev])
+    got = float(c.problem.cost(w, par))
+    rho = np.asarray(cfg.rho, float)
+    U = v.ctrl_lo + (v.ctrl_hi - v.ctrl_lo) * Vs
+    L = effort_weight(v, cfg.sigma0)
+    dU = np.diff(np.vstack([u_prev, U]), axis=0)                        # (N, nu)
+    want = 0.5 * np.sum(((X[1:] - Z) / rho) ** 2) + 0.5 * np.sum((dU @ L.T) ** 2)
+    np.testing.assert_allclose(got, want * np.min(rho) ** 2, rtol=1e-12)
+
+
+def test_tracks_a_moving_reference():
+    """The 6 s circle (1.05 m/s) on its 2 s horizon, every period against the reference: the
+    tracking RMS after the first lap is 2.5 mm over 18 s (EMPC: 3.4 mm), every solve converged;
+    NMPC is deterministic, so the bound is the run's with room for another machine's
+    rounding."""
+    r = simulate(nmpc_config("circle"))
+    m = compute_metrics(r.trajectory, r.config, wall_time_s=1.0,
+                        waypoints_reached=r.waypoints_reached)
+    assert r.status == "ok" and m["tracking_rms_m"] < 3e-3, m["tracking_rms_m"]
+
+
+def test_per_period_goal_angles_are_wrapped():
+    """Every period's yaw goal moved by a whole turn is the same objective: the same command."""
+    cfg = nmpc_config("circle")
+    v = analyse(cfg.model)
+    c = build_controller(cfg, v)
+    qpos, qvel = controller_coordinates(v, np.asarray(cfg.initial_state))
+    from empc_mj.goals import Goals
+    from empc_mj.references import reference_of
+    goal = Goals(cfg, reference_of(cfg)).at(0.0)[1].reshape(-1, 12)
+    turned = goal.copy()
+    turned[:, 5] += 2 * np.pi * np.arange(1, len(goal) + 1)
+    a = c.step(c.init(), qpos, qvel, goal.ravel(), None)[0]
+    b = c.step(c.init(), qpos, qvel, turned.ravel(), None)[0]
+    np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_knots_other_than_one_per_period_one_line():
+    with pytest.raises(UserError, match="plans one command per period") as exc:
+        check_options(nmpc_config(control_knots=2))
+    assert "\n" not in str(exc.value)
