@@ -299,12 +299,13 @@ def test_knotted_baseline_applies_the_first_knot_and_shifts_its_plan(vehicle, co
 
 
 def test_objective_trajectory_and_knots_are_the_sampling_controllers():
-    """The sampling baselines take a goal per period and knots; NMPC, which plans its own
-    commands on the host, refuses them in one line."""
-    for name in ("mppi", "ps", "cem"):
+    """The sampling baselines take a goal per period and knots; NMPC takes the goal per period
+    and plans one command per period, so it takes knots only as one per period (figure8's 8
+    of 8) and refuses others in one line."""
+    for name in ("mppi", "ps", "cem", "nmpc"):
         check_options(default_config("figure8").replace(controller=name))
-    with pytest.raises(UserError, match="are the sampling controllers'") as exc:
-        check_options(default_config("figure8").replace(controller="nmpc"))
+    with pytest.raises(UserError, match="plans one command per period") as exc:
+        check_options(default_config("figure8").replace(controller="nmpc", control_knots=4))
     assert "\n" not in str(exc.value)
 
 

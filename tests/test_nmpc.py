@@ -301,9 +301,3 @@ def test_per_period_goal_angles_are_wrapped():
     a = c.step(c.init(), qpos, qvel, goal.ravel(), None)[0]
     b = c.step(c.init(), qpos, qvel, turned.ravel(), None)[0]
     np.testing.assert_allclose(a, b, atol=1e-9)
-
-
-def test_knots_other_than_one_per_period_one_line():
-    with pytest.raises(UserError, match="plans one command per period") as exc:
-        check_options(nmpc_config(control_knots=2))
-    assert "\n" not in str(exc.value)
