@@ -274,3 +274,25 @@ def test_reset_restores_a_failed_rotor(vehicle):
     assert w.failed_at is None and not w.events
     w.data.ctrl[:] = vehicle.trim
     np.testing.assert_allclose(forward_qacc(w), 0.0, atol=1e-12)      # hovers on the trim again
+
+
+def test_a_dead_hexarotor_rotor_leaves_no_margin_at_hover():
+    """docs/estimation.md's claim, from ``scripts/rotor_out_authority.py``: with rotor 0 of the
+    "+" hexarotor dead, every command that hovers has rotor 3 (the opposite one) at zero too,
+    and at full weight with zero roll and yaw torque the pitch torque is one-sided. By hand,
+    in the model comment's 1-based u_1..u_6 (rotor 0 is u_1, rotor 3 u_4): with u_1 = 0,
+    zero yaw gives u_2 + u_4 + u_6 = u_3 + u_5 = m g / 2,
+    and zero pitch, l u_4 + h (u_3 + u_5 - u_2 - u_6) = 0, then gives 3 u_4 = 0 (l = 2 h);
+    a pitch torque below zero would need u_4 < 0. Left free to yaw, it spans both signs."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    script = Path(__file__).resolve().parents[1] / "scripts" / "rotor_out_authority.py"
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         check=True).stdout
+    assert "rotor 3 over the hovering commands: 0 .. 0 N" in out
+    pitch = next(line for line in out.splitlines() if line.strip().startswith("pitch torque at"))
+    assert pitch.split(": ")[1].startswith("0 .. ") and "(intact -4.5 .. 4.5)" in pitch
+    free = next(line for line in out.splitlines() if "yaw torque free" in line)
+    low, high = (float(x) for x in free.split(": ")[1].removesuffix(" N m").split(" .. "))
+    assert low < 0 < high
