@@ -9,8 +9,8 @@ E rollouts of N control periods (``controllers.compute_budget``). Outputs, in a 
 | file | contents |
 |---|---|
 | ``runs/<scenario>-<controller>-seed<k>/`` | ``config.json``, ``trajectory.npz``, ``metrics.json`` of each run |
-| ``results.json`` | the grid, each run's metrics, and per scenario x controller mean / std / n |
-| ``table.md`` | one table per scenario: mean ± std over seeds, and the compute budget |
+| ``results.json`` | the grid, each run's metrics, per scenario x controller mean / std / n and success, and the ranks (``compare_rank.ranks``) |
+| ``table.md`` | one table per scenario: mean ± std over seeds, success, the compute budget; then the ranks |
 | ``tracks-<scenario>.png``, ``error-<scenario>.png`` | tracks overlaid; position error and MAE vs time (log) |
 
 Quantities per run (``run_quantities``, all recomputable from ``trajectory.npz``):
