@@ -281,10 +281,14 @@ def test_tracks_a_moving_reference():
     tracking RMS after the first lap is 2.5 mm over 18 s (EMPC: 3.4 mm), every solve converged;
     NMPC is deterministic, so the bound is the run's with room for another machine's
     rounding."""
-    r = simulate(nmpc_config("circle"))
+    cfg = nmpc_config("circle")
+    vehicle = analyse(cfg.model)
+    controller = Timed(build_controller(cfg, vehicle))
+    r = simulate(cfg, vehicle=vehicle, controller=controller)
     m = compute_metrics(r.trajectory, r.config, wall_time_s=1.0,
                         waypoints_reached=r.waypoints_reached)
     assert r.status == "ok" and m["tracking_rms_m"] < 3e-3, m["tracking_rms_m"]
+    assert controller.stats(len(r.trajectory.t))["solver_failures"] == 0
 
 
 def test_per_period_goal_angles_are_wrapped():
