@@ -296,3 +296,26 @@ def test_a_dead_hexarotor_rotor_leaves_no_margin_at_hover():
     free = next(line for line in out.splitlines() if "yaw torque free" in line)
     low, high = (float(x) for x in free.split(": ")[1].removesuffix(" N m").split(" .. "))
     assert low < 0 < high
+
+
+def test_the_rotor_out_trim_is_out_of_reach_of_the_intact_basis(tmp_path):
+    """docs/estimation.md's claim: the step from the intact hexarotor's trim to the trim with
+    rotor 0 dead lies in the null space of the intact allocation, so the perturbation basis
+    P = B_c^+ diag(.) (the span of B_c^T) has no component along it. The dead trim is the
+    model analysis's own, on the model with rotor 0's gear zeroed."""
+    path = PACKAGE_MODELS / "hexarotor.xml"
+    intact = analyse(str(path))
+    text = path.read_text()
+    old = '<motor name="rotor1" site="rotor1" gear="0 0 1 0 0 -0.02"'
+    assert old in text
+    dead_path = tmp_path / "hexarotor-dead.xml"
+    dead_path.write_text(text.replace(old, '<motor name="rotor1" site="rotor1" gear="0 0 0 0 0 0"'))
+    dead = analyse(str(dead_path))
+    # Trims of 4.09 and 6.13 N; round-off of the trim solve is ~1e-12 N.
+    np.testing.assert_allclose(dead.trim[[0, 3]], 0.0, atol=1e-9)
+    step = dead.trim - intact.trim                                          # (6,)
+    np.testing.assert_allclose(step / step[1], [-2, 1, 1, -2, 1, 1], atol=1e-9)
+    np.testing.assert_allclose(intact.allocation @ step, 0.0, atol=1e-9)
+    # The step's component in the basis's span, relative to the step: zero to round-off.
+    Q, _ = np.linalg.qr(intact.perturbation)                               # (6, 4)
+    assert np.linalg.norm(Q.T @ step) < 1e-9 * np.linalg.norm(step)
