@@ -3,7 +3,7 @@ cycle, the input's transfer, the compiled cycle itself and the device's share of
 
     python scripts/cycle_split.py [--ensemble 1024] [--integrator rk6] [--forecast-dt 1.0]
         [--update-method gram] [--repeats 400] [--transfers auto] [--hlo FILE]
-        [--estimate wrench ...] [--analysis svd|gram]
+        [--estimate wrench ...] [--analysis svd|gram] [--filter-members N]
 
 Times, in turn within each repeat (medians, microseconds):
 
@@ -91,6 +91,8 @@ def main(argv=None) -> int:
                    help="with the ensemble filter in the cycle (estimator enkf, E members, "
                         "obs_noise 1e-3, its analysis by --update-method), estimating these "
                         "parameters (e.g. wrench)")
+    p.add_argument("--filter-members", type=int, default=None, metavar="N",
+                   help="the filter's ensemble with --estimate (default: E)")
     a = p.parse_args(argv)
     runtime.use_cpu_cores()   # as the command line: the cores as CPU devices
     runtime.enable_compilation_cache()   # the other read settings' cycles load the same program
@@ -102,7 +104,8 @@ def main(argv=None) -> int:
     if a.estimate is not None:
         estimation = EstimationSettings(kind="enkf", obs_noise=(1e-3,) * 12,
                                         params=EstimatorParams(estimate=tuple(a.estimate)),
-                                        analysis=a.analysis or a.update_method)
+                                        analysis=a.analysis or a.update_method,
+                                        ensemble=a.filter_members)
     ctl = EMPC(vehicle, spec, params, options, estimation)
     state, key = ctl.init(), jax.random.key(0)
     qpos, qvel = state_to_free_joint(np.r_[0, 0, 1, 0.1, -0.1, 0.3, np.zeros(6)])
@@ -197,6 +200,9 @@ def main(argv=None) -> int:
     print(f"E = {a.ensemble}, {a.integrator} at {spec.dt:g} s ({spec.steps} steps), "
           f"{a.update_method} update, {options.transfers()} input and result transfer, "
           f"{a.repeats} repeats")
+    if estimation is not None:
+        print(f"filter: {estimation.members(a.ensemble)} members, {estimation.analysis} "
+              f"analysis, estimating {', '.join(a.estimate) or 'nothing'}")
     for name, t in times.items():
         print(f"{1e6 * statistics.median(t):9.1f} us  {name}")
     return 0
