@@ -273,8 +273,8 @@ class NMPC:
         w0[12 * (N + 1):] = np.clip(w0[12 * (N + 1):], 0.0, 1.0)
         lam_x, lam_g = self.initial_duals(state)
         sol = prob.solver(x0=w0, p=np.concatenate([x0, goal.ravel(), state.center]),
-                          lbx=prob.lbx,
-                          ubx=prob.ubx, lbg=0.0, ubg=0.0, lam_x0=lam_x, lam_g0=lam_g)
+                          lbx=prob.lbx, ubx=prob.ubx, lbg=0.0, ubg=0.0, lam_x0=lam_x,
+                          lam_g0=lam_g)
         stats = prob.solver.stats()
         w = np.asarray(sol["x"]).ravel()
         if not np.all(np.isfinite(w)):          # keep the warm start: never a NaN command

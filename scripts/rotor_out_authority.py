@@ -3,9 +3,9 @@ command that hovers, and the torque about each axis it can still make, by linear
 
     python scripts/rotor_out_authority.py [--model models/hexarotor.xml] [--rotor 0]
 
-At hover the commands u (nu,) within their ranges must give the weight as thrust and zero
-torque, A u = (m g, 0, 0, 0) (``Vehicle.allocation``'s thrust and torque rows), with the dead
-rotor's u_i = 0. For each other rotor the script prints its least and greatest command over
+At hover the commands u (nu,) within their ranges must give the hover wrench that the intact
+trim gives, A u = A u_trim (``Vehicle.allocation``'s thrust and torque rows: the weight as
+thrust and zero torque about the COM), with the dead rotor's u_i = 0. For each other rotor the script prints its least and greatest command over
 that set; for each torque axis the interval reachable at full weight with the other two
 torques zero, beside the intact vehicle's; and the pitch interval with the yaw torque left
 free. An interval with an end at 0 is authority in one direction only.
@@ -46,7 +46,7 @@ def main() -> int:
     args = p.parse_args()
     v = analyse(args.model)
     A = np.asarray(v.allocation, float)[2:]                 # thrust, tau_x, tau_y, tau_z
-    hover = np.array([v.mass * 9.81, 0.0, 0.0, 0.0])
+    hover = A @ v.trim          # the model analysis's hover wrench (its gravity, COM, offset)
     intact = list(zip(v.ctrl_lo, v.ctrl_hi))
     dead = [(0.0, 0.0) if i == args.rotor else b for i, b in enumerate(intact)]
     print(f"{v.name}: {v.nu} rotors, mass {v.mass:g} kg, rotor {args.rotor} dead")
