@@ -1,14 +1,14 @@
 """The sampling baselines (empc_mj.baselines): closed loop on a shortened climb, the MPPI -> argmin
 identity, option validation, CycleInfo contents and the shared compile cache.
 
-Closed-loop check, per baseline: the climb of Experiment 1 cut to 15 s at E = 64, CEM at its
-defaults (grouped scales), MPPI and PS with the sampling spread at 30 x the prior sigma (at 1,
-EMPC's own first-guess spread, no sampling baseline makes the manoeuvre: docs/compare.md). The
-mean position error over the successive 2.5 s windows [0, 2.5), [2.5, 5), ..., [12.5, 15) must
-decrease strictly over the approach (the first four windows, 1.5 m -> 0.1-0.3 m) and never rise
-by more than 0.05 m (the settle radius) after it: near the goal the sampling baselines jitter at
-the centimetre level (seeds 0-3: one rise of 0.008 m for MPPI and one of 0.045 m for PS). The
-error at 15 s must be below 0.3 m (seeds 0-3 end at 0.02-0.15 m).
+Closed-loop check, per baseline at its defaults: the climb of Experiment 1 cut to 15 s at
+E = 64 (at EMPC's own first-guess spread no sampling baseline makes the manoeuvre:
+docs/compare.md). The mean position error over the successive 2.5 s windows [0, 2.5),
+[2.5, 5), ..., [12.5, 15) must decrease strictly over the approach (the first four windows,
+1.5 m -> 0.1-0.3 m) and never rise by more than 0.05 m (the settle radius) after it: near the
+goal a sampler may jitter at the centimetre level (MPPI's and PS's annealed passes, seeds 0-3,
+fall in every window, to 0.03-0.10 m). The error at 15 s must be below 0.3 m (MPPI and PS,
+seeds 0-3: 0.03-0.07 m).
 """
 
 from __future__ import annotations
@@ -36,11 +36,7 @@ DURATION = 15.0
 WINDOW = 2.5
 FINAL_TOL_M = 0.3
 RISE_TOL_M = 0.05
-TUNED = {   # the closed-loop check's options: CEM's defaults; MPPI and PS widened further
-    "mppi": {"noise_scale": 30.0},
-    "ps": {"noise_scale": 30.0},
-    "cem": {},
-}
+TUNED = {"mppi": {}, "ps": {}, "cem": {}}   # the closed-loop check's options: the defaults
 
 
 def climb(controller, options=None, **kw):
@@ -101,7 +97,7 @@ def test_mppi_weights_tend_to_argmin():
     Jn = J.at[3].set(jnp.inf).at[7].set(jnp.nan)
     w = mppi_weights(Jn, relative_temperature=0.1)
     assert float(w[3]) == 0.0 and float(w[7]) == 0.0 and abs(float(w.sum()) - 1) < 1e-6
-    # The exponent x = (J - min J) / (0.01 range) is <= 100, computed to a few eps (3e-7)
+    # The exponent x = (J - min J) / (0.001 range) is <= 1000, computed to a few eps (3e-7)
     # relative on either scale: weight exp(-x) is then x * 3e-7 relative apart, within 1e-5 up to
     # x = 33, and beyond that below exp(-33) = 5e-15, inside atol.
     np.testing.assert_allclose(np.asarray(mppi_weights(1e3 * J)), np.asarray(mppi_weights(J)),
@@ -203,6 +199,9 @@ def test_registry_and_budget():
     ("ps", {"noise_scale": []}, "ps.noise_scale must be a positive number or a non-empty list"),
     ("mppi", {"noise_scale": [1, -3]}, "mppi.noise_scale must be a positive number or a"),
     ("ps", {"temperature": 1.0}, "unknown controller_options for ps: temperature"),
+    ("ps", {"iterations": 0}, "ps.iterations must be an integer >= 1"),
+    ("mppi", {"iterations": 40}, "leaves fewer than 2 of the 64 members per pass"),
+    ("ps", {"anneal": 0}, "ps.anneal must be a positive number"),
     ("cem", {"iterations": 0}, "cem.iterations must be an integer >= 1"),
     ("cem", {"iterations": 2.5}, "cem.iterations must be an integer >= 1"),
     ("cem", {"elite_fraction": 1.5}, "cem.elite_fraction must be a number in (0, 1]"),
@@ -321,3 +320,56 @@ def test_cem_takes_two_knots_where_they_fit_the_horizon():
     assert CEMParams.from_config(default_config("figure8").replace(controller="cem")).knots == 8
     assert PSParams.from_config(climb.replace(controller="ps")).knots == 1
     assert MPPIParams.from_config(climb.replace(controller="mppi")).knots == 1
+
+
+def test_refining_passes_search_around_the_last_plan_at_the_annealed_spread(vehicle):
+    """``iterations`` = 3, ``anneal`` = 0.2 (``common.sampling_cycle``) on the stand-in
+    forecast, from hover with goals 5 cm and 20 cm above (``standin.py``: the search's
+    bookkeeping, not the physics), keys 0-3.
+
+    * Predictive sampling keeps the last plan as each pass's member 0, so the applied command's
+      J is never above the best of the first pass, reproduced alone from its own key (the first
+      of three split keys, 22 of the 64 members at 20 sigma): within 1e-5 relative, the float32
+      round-off of J's O(1e4) summed in batches of different sizes. 20 cm away the first pass
+      does beat the nominal (hover), so that bound is not the nominal's.
+    * The later passes refine what 20 sigma cannot: 5 cm away no draw of the first pass beats
+      hovering, and the refined command's J is below 0.85 of it (0.74-0.75 over the keys).
+    * The last pass draws at 20 x 0.2^2 = 0.8 sigma: the spread of its members is 0.04 times
+      that of one pass at 20 sigma, within a factor 2 either way (a std from 21 and 64 draws:
+      about 18 % apart one sigma)."""
+    spec = ForecastSpec(0.25, 4, 0.125)
+    Linearised = with_linear_forecast(PredictiveSampling)
+    refined = Linearised(vehicle, spec, PSParams(ensemble=E_TEST, noise_scale=20.0,
+                                                 iterations=3, anneal=0.2))
+    assert refined.params.sizes == (22, 21, 21)
+    first = Linearised(vehicle, spec, PSParams(ensemble=22, noise_scale=20.0, iterations=1))
+    whole = Linearised(vehicle, spec, PSParams(ensemble=E_TEST, noise_scale=20.0,
+                                               iterations=1))
+    sh = refined._shared()
+    qpos, qvel = np.zeros(vehicle.model.nq), np.zeros(vehicle.model.nv)
+    qpos[vehicle.qpos_adr + 3] = 1.0
+    state = refined.init()
+
+    def cost(u, goal):
+        Z = sh.forecast(qpos, qvel, u[None], None)[:, -1, :]
+        return float(common.objective(u[None], Z, goal, sh.rho, state.center, state.sigma,
+                                      sh.P_pinv)[0])
+
+    cycles = [jax.jit(c.build_cycle(c._shared())) for c in (refined, first, whole)]
+    for height in (0.05, 0.2):
+        goal = np.zeros(12, np.float32)
+        goal[2] = height
+        J_hover = cost(jnp.asarray(vehicle.trim, jnp.float32), goal)
+        for k in range(4):
+            key = jax.random.key(k)
+            u_refined, _, info_refined = cycles[0](state, qpos, qvel, goal, key)
+            u_first, _, _ = cycles[1](state, qpos, qvel, goal, jax.random.split(key, 3)[0])
+            J_refined, J_first = cost(u_refined, goal), cost(u_first, goal)
+            assert J_refined <= J_first * (1 + 1e-5), (height, k, J_refined, J_first)
+            if height == 0.05:
+                assert J_first == J_hover and J_refined < 0.85 * J_first, (k, J_refined)
+                continue
+            assert J_first < J_hover, (k, J_first, J_hover)
+            _, _, info_whole = cycles[2](state, qpos, qvel, goal, key)
+            ratio = np.asarray(info_refined.posterior_std) / np.asarray(info_whole.posterior_std)
+            assert np.all((ratio > 0.04 / 2) & (ratio < 0.04 * 2)), (k, ratio)

@@ -61,9 +61,10 @@ def test_poisoned_members_are_left_out_and_the_command_stays_finite(vehicle):
 def test_a_baseline_counts_its_lost_members_in_the_same_second_program(vehicle):
     """MPPI gives a member whose cost is not finite zero weight by itself, so its everyday
     command stays finite; but its forecast mean is not, and the second program counts the
-    members and takes the mean over the others, as EMPC's does."""
+    members and takes the mean over the others, as EMPC's does. One pass, so that the poisoned
+    members are those of the one forecast (each pass's forecast would lose its own)."""
     qpos, qvel, goal, key = start()
-    ctl = poisoned(MPPI)(vehicle, SPEC, MPPIParams(ensemble=16))
+    ctl = poisoned(MPPI)(vehicle, SPEC, MPPIParams(ensemble=16, iterations=1))
     everyday = ctl._cycle(ctl.init(), qpos, qvel, goal, key)
     assert np.all(np.isfinite(everyday[0])) and not np.all(np.isfinite(everyday[2].forecast_mean))
     ctrl, state, info = ctl.step(ctl.init(), qpos, qvel, goal, key)

@@ -10,6 +10,9 @@
 * The first guess: ``sampling.sample_prior`` (or ``sample_knots``) with the vehicle's
   perturbation basis P and the spread rule's sigma, centred on the last plan (the trim on the
   first cycle).
+* The passes (MPPI and predictive sampling, ``RefiningParams``): ``iterations`` draws within
+  the cycle, each centred on the last one's plan at ``anneal`` times its spread, the E
+  rollouts split across them (``sampling_cycle``); CEM refits its own way.
 * The objective: EMPC's own performance index (``update.empc_update``'s docstring),
 
       J(u) = 1/2 ||z - z_hat_N(u)||^2_{C_zz^-1} + 1/2 ||u - u_bar||^2_{C_uu^-1},
@@ -35,11 +38,12 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..controller_base import (ControllerParams, ControllerState, cycle_info, one_of, option,
-                               positive_int, positive_numbers)
+                               positive_int, positive_number, positive_numbers)
 from ..errors import UserError
 from ..sampling import sample_knots, sample_prior, shifted_plan
 from ..state import ANGLE_MASK, wrap_error
@@ -123,14 +127,16 @@ def objective(U, Z_hat, goal, rho, center, sigma, P_pinv, angle_mask=ANGLE_MASK)
 def sample_ensemble(key, center, sigma, P, E, lo, hi, nominal: bool, noise_scale=1.0):
     """The first guess (``sampling.sample_prior``, or ``sample_knots`` for a centre (K, nu), at
     ``noise_scale`` times the prior sigma, or one scale per group of members
-    (``member_scales``); 1 is EMPC's own draw): (E, nu) or (E, K, nu); with ``nominal`` member 0
-    is the centre itself (predictive sampling's unperturbed candidate)."""
+    (``member_scales``), or each member's own as a JAX array (E,) (an annealed pass's); 1 is
+    EMPC's own draw): (E, nu) or (E, K, nu); with ``nominal`` member 0 is the centre itself
+    (predictive sampling's unperturbed candidate)."""
     sample = sample_knots if center.ndim == 2 else sample_prior
     if np.ndim(noise_scale) == 0:
         scale = float(noise_scale)
     else:                                        # (E, 1[, 1]): broadcast over [knots,] nu
-        scale = jnp.asarray(member_scales(noise_scale, E), center.dtype).reshape(
-            (E,) + (1,) * center.ndim)
+        if not isinstance(noise_scale, jax.Array):      # a list of groups' scales
+            noise_scale = member_scales(noise_scale, E)
+        scale = jnp.asarray(noise_scale, center.dtype).reshape((E,) + (1,) * center.ndim)
     U = sample(key, center, scale * sigma, P, E, lo, hi)
     if nominal:
         U = U.at[0].set(jnp.clip(center, lo, hi))
@@ -159,24 +165,87 @@ def next_plan_state(params, state, plan, plan_std, P, periods: int):
     return ctrl, post_std, ControllerState(center=center, sigma=sigma)
 
 
-def single_pass_cycle(params, sh, choose, nominal: bool, periods: int):
-    """The cycle of a one-shot sampler (MPPI, predictive sampling): draw the first guess once,
-    forecast it, score every member with J, and let ``choose(U, J) -> (plan, plan_std)`` pick
-    the plan from the members' flattened plans U (E, K nu) over the horizon's ``periods``; only
-    ``choose`` differs between the algorithms."""
+@dataclass(frozen=True)
+class RefiningParams(SamplerParams):
+    """The options of a sampler that may search again within the cycle (MPPI, predictive
+    sampling): ``iterations`` passes, each drawn around the last pass's plan at ``anneal``
+    times the last pass's spread, the E rollouts split across them."""
+
+    iterations: int = option(5, positive_int, "sampling passes per cycle, each centred on the "
+                             "last pass's plan; the E rollouts are split across them (1: one "
+                             "pass, the algorithm as published)")
+    anneal: float = option(0.4, positive_number, "each pass's spread as a multiple of the "
+                           "last pass's")
+
+    @property
+    def sizes(self) -> tuple[int, ...]:
+        """Members per pass, summing to E; the first takes the remainder (as CEM's)."""
+        q, r = divmod(self.ensemble, self.iterations)
+        return (q + r,) + (q,) * (self.iterations - 1)
+
+    def checked(self, name: str) -> "RefiningParams":
+        if min(self.sizes) < 2:
+            raise UserError(f"invalid configuration: controller_options {name}.iterations = "
+                            f"{self.iterations} leaves fewer than 2 of the {self.ensemble} "
+                            "members per pass")
+        return self
+
+
+def sampling_cycle(params, sh, choose, nominal: bool, periods: int):
+    """The cycle of a sampler that draws, forecasts, scores and chooses (MPPI, predictive
+    sampling): ``choose(U, J) -> (plan, plan_std)`` picks the plan from the members' flattened
+    plans U (n, K nu) and their costs J (n,); only ``choose`` differs between the algorithms.
+
+    With ``iterations`` > 1 (``RefiningParams``) the search is annealed within the cycle, as
+    DIAL-MPC anneals MPPI (Xue et al. 2024, arXiv:2409.15610) and as hydrax's samplers iterate:
+    pass i draws its share of the E members around pass i - 1's plan (the first around the
+    prior's centre) at ``noise_scale`` x ``anneal``^i times the prior sigma, and the last pass's
+    plan is applied. Every pass scores with the same J, whose prior term stays the cycle's
+    first guess (centre and sigma), so the passes' costs compare; with ``nominal`` each pass's
+    member 0 is the last plan, and predictive sampling's J never rises from pass to pass.
+    """
+    passes, sizes = params.iterations, params.sizes
 
     def cycle(state, qpos, qvel, goal, key, phys=None):
-        U = sample_ensemble(key, state.center, state.sigma, sh.P, params.ensemble, sh.lo, sh.hi,
-                            nominal, params.noise_scale)                  # (E, [K,] nu)
-        Z_all = sh.forecast(qpos, qvel, U, phys)                           # (E, N, 12)
-        Z_hat = Z_all[:, -1, :]                                            # (E, 12)
-        Z_cost, goal = scored_forecast(params, Z_all, goal)
-        J = objective(U, Z_cost, goal, sh.rho, state.center, state.sigma, sh.P_pinv)
-        plan, plan_std = choose(U.reshape(U.shape[0], -1), J)             # (K nu,), (K nu,)
-        shape = state.center.shape
-        ctrl, post_std, new_state = next_plan_state(params, state, plan.reshape(shape),
-                                                    plan_std.reshape(shape), sh.P, periods)
-        info = cycle_info(post_std, state.sigma, Z_hat, Z_hat, sh.rho,
+        shape = state.center.shape                                         # ([K,] nu)
+
+        def search(center, key, n, scale):
+            U = sample_ensemble(key, center, state.sigma, sh.P, n, sh.lo, sh.hi, nominal,
+                                scale)                                     # (n, [K,] nu)
+            Z_all = sh.forecast(qpos, qvel, U, phys)                       # (n, N, 12)
+            Z_cost, scored_goal = scored_forecast(params, Z_all, goal)
+            J = objective(U, Z_cost, scored_goal, sh.rho, state.center, state.sigma, sh.P_pinv)
+            plan, plan_std = choose(U.reshape(n, -1), J)                   # (K nu,), (K nu,)
+            return plan.reshape(shape), plan_std.reshape(shape), Z_all[:, -1, :]
+
+        if passes == 1:
+            plan, plan_std, Z_hat = search(state.center, key, sizes[0], params.noise_scale)
+            Z_prior = Z_hat
+        else:
+            keys = jax.random.split(key, passes)
+            scales = jnp.asarray(np.stack([member_scales(params.noise_scale, sizes[-1])
+                                           * params.anneal ** i for i in range(passes)]),
+                                 state.center.dtype)                       # (passes, n)
+
+            def body(center, xs):
+                plan, plan_std, Z_hat = search(center, xs[0], sizes[-1], xs[1])
+                return plan, (plan_std, Z_hat)
+
+            first = 0 if sizes[0] == sizes[-1] else 1   # equal shares: one scan, one forecast
+            plan, Z_prior = state.center, None
+            if first:                  # the remainder of E: the first pass compiled on its own
+                plan, _, Z_prior = search(plan, keys[0], sizes[0],
+                                          member_scales(params.noise_scale, sizes[0]))
+            plan, (stds, Zs) = jax.lax.scan(body, plan, (keys[first:], scales[first:]))
+            plan_std = stds[-1]
+            Z_hat = Zs.reshape(-1, Zs.shape[-1])                           # (E [- n_0], 12)
+            if first:
+                Z_hat = jnp.concatenate([Z_prior, Z_hat], axis=0)          # (E, 12)
+            else:
+                Z_prior = Zs[0]                                            # (n_0, 12)
+        ctrl, post_std, new_state = next_plan_state(params, state, plan, plan_std, sh.P,
+                                                    periods)
+        info = cycle_info(post_std, state.sigma, Z_hat, Z_prior, sh.rho,
                           count_dropped=params.drop_non_finite)
         return ctrl, new_state, info
 

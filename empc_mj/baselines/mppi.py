@@ -1,37 +1,51 @@
 """MPPI: model predictive path integral control (Williams et al. 2017, "Information theoretic
 MPC for model-based reinforcement learning", ICRA), on EMPC's forecast, prior and objective.
 
-Each cycle: draw the first guess U (E, nu) exactly as EMPC does, forecast it, score every member
-with EMPC's performance index J (``common.objective``), and apply the exponentially weighted mean
+Each pass: draw n members exactly as EMPC's first guess, forecast them, score every member with
+EMPC's performance index J (``common.objective``), and take the exponentially weighted mean
 
     w_e = exp(-(J_e - min J) / lambda) / sum_f exp(-(J_f - min J) / lambda),   u = sum_e w_e u_e.
 
-Commands are held over the horizon (one knot), so the "shift" of the nominal sequence is the
-identity: the next cycle is centred on the applied command, as in EMPC. Rollouts per cycle: E.
+The first pass is centred on the last applied command (the trim on the first cycle), each
+later one on the last pass's mean at ``anneal`` times its spread (``common.sampling_cycle``),
+and the last mean is applied. Commands are held over the horizon (one knot) unless ``knots``
+says otherwise, so the "shift" of the nominal sequence is the identity: the next cycle is
+centred on the applied command, as in EMPC. Rollouts per cycle: E, split over the passes.
 
 Options (``controller_options``):
 
-* ``relative_temperature`` (default 0.01): lambda = 0.01 (max J - min J) over the members, i.e.
-  weights exp(-100 (J - min J) / (max J - min J)). J here is in whitened units and spans
-  O(1e2..1e6) over a manoeuvre, so no fixed lambda suits every phase; normalising by the cost
-  range is the scale-free form of PI^2 (Theodorou, Buchli & Schaal 2010, JMLR 11, which uses
-  h = 10, i.e. 0.1 here). Measured on the climb (E = 100): at 0.1 the weights spread over too
-  many members (the range is set by the worst ones) and the loop diverged at every noise_scale
-  tried (10, 20, 30, 40); 0.01 flies it at noise_scale 20 and 30, 0.003 at 30. MuJoCo MPC's
-  MPPI planner uses a fixed lambda = 0.01 (mjpc/planners/mppi/planner.cc) and hydrax's MPPI takes the temperature as a required hyper-parameter (its examples use
-  1e-3..0.1); both are for their own O(1) cost scales, so a fixed default is not carried over.
+* ``relative_temperature`` (default 0.001): lambda = 0.001 (max J - min J) over a pass's
+  members, i.e. weights exp(-1000 (J - min J) / (max J - min J)). J here is in whitened units
+  and spans O(1e2..1e6) over a manoeuvre, so no fixed lambda suits every phase; normalising by
+  the cost range is the scale-free form of PI^2 (Theodorou, Buchli & Schaal 2010, JMLR 11,
+  which uses h = 10, i.e. 0.1 here). MuJoCo MPC's MPPI planner uses a fixed lambda = 0.01
+  (mjpc/planners/mppi/planner.cc) and hydrax's MPPI takes the temperature as a required
+  hyper-parameter (its examples use 1e-3..0.1); both are for their own O(1) cost scales, so a
+  fixed default is not carried over. Measured (E = 100, one pass): at 0.1 the weights spread
+  over too many members (the range is set by the worst ones) and the climb diverged at every
+  noise_scale tried (10-40). With the five passes, 0.01 reaches 4-5 waypoints of 5 where
+  0.001 completes every square.
 * ``temperature`` (default null): a fixed lambda in units of J instead; setting it overrides
   ``relative_temperature``. lambda -> 0 recovers predictive sampling's argmin.
-* ``include_nominal`` (default false): make member 0 the unperturbed centre (as predictive
-  sampling does). Williams et al. (and MuJoCo MPC's MPPI) perturb every member.
-* ``noise_scale`` (default 20): sample at noise_scale x the prior sigma, or a list (groups of
-  members, ``common.member_scales``); 1 is EMPC's own first guess, at which MPPI loses the
-  climb. Measured (E = 100; docs/compare.md, "Tuning"): at 20 the climb settles in four seeds of
-  five (14.6 s) and the waypoint square is not completed in any; [1, 3, 10] at relative_temperature 1e-4 completes
-  the waypoint square in three seeds of three and loses the climb in all three. No setting
-  tried does both. The objective's C_uu keeps the prior sigma.
+* ``include_nominal`` (default true): member 0 of each pass is the pass's centre, unperturbed,
+  as in predictive sampling and as many MPPI implementations keep a zero-noise sample.
+  Williams et al. (and MuJoCo MPC's MPPI) perturb every member; with the passes and no
+  nominal no waypoint is reached (seeds 0-2): the mean then keeps the last pass's noise.
+* ``noise_scale`` (default 20): the first pass's spread as a multiple of the prior sigma, or
+  a list (groups of members, ``common.member_scales``); 1 is EMPC's own first guess, at which
+  MPPI loses the climb. The objective's C_uu keeps the prior sigma.
+* ``iterations`` (default 5) and ``anneal`` (default 0.4): five passes of E / 5 members at
+  20, 8, 3.2, 1.3 and 0.5 sigma (``common.RefiningParams``; DIAL-MPC's annealed MPPI).
+  Measured (E = 100, seeds 0-4; docs/compare.md, "Tuning"): one pass (the published MPPI,
+  ``iterations`` 1) at 20 settles the climb in four seeds of five and completes no waypoint
+  square, and no single-pass setting tried does both; the defaults settle every climb
+  (14.0-14.75 s) and complete every square; four passes at 0.3 lose one climb of five.
+* ``knots`` (default 1, the held command; the tracking scenarios' ``control_knots`` where
+  set): with two knots the passes settle the climb sooner but lose one climb of three
+  (docs/compare.md, "Tuning").
 
-``CycleInfo.posterior_std`` is the weighted spread sqrt(sum_e w_e (u_e - u)^2) per actuator.
+``CycleInfo.posterior_std`` is the last pass's weighted spread sqrt(sum_e w_e (u_e - u)^2) per
+actuator.
 """
 
 from __future__ import annotations
@@ -42,19 +56,19 @@ import jax.numpy as jnp
 
 from ..controller_base import (SamplingController, boolean, optional_positive_number, option,
                                positive_number)
-from .common import SamplerParams, single_pass_cycle
+from .common import RefiningParams, sampling_cycle
 
 
 @dataclass(frozen=True)
-class MPPIParams(SamplerParams):
-    relative_temperature: float = option(0.01, positive_number,
+class MPPIParams(RefiningParams):
+    relative_temperature: float = option(0.001, positive_number,
                                          "lambda as a fraction of the members' cost range")
     temperature: float | None = option(None, optional_positive_number,
                                        "fixed lambda (units of J)")
-    include_nominal: bool = option(False, boolean, "member 0 is the unperturbed centre")
+    include_nominal: bool = option(True, boolean, "member 0 of each pass is the last plan")
 
 
-def mppi_weights(J, temperature=None, relative_temperature=0.01):
+def mppi_weights(J, temperature=None, relative_temperature=0.001):
     """Normalised MPPI weights (E,) from costs J (E,); non-finite costs get weight 0.
 
     lambda = ``temperature`` if given, else ``relative_temperature`` * (max J - min J) over the
@@ -89,5 +103,5 @@ class MPPI(SamplingController):
         def choose(U, J):
             return weighted_command(U, mppi_weights(J, p.temperature, p.relative_temperature))
 
-        return single_pass_cycle(p, sh, choose, nominal=p.include_nominal,
+        return sampling_cycle(p, sh, choose, nominal=p.include_nominal,
                                  periods=self.spec.periods)
