@@ -301,8 +301,9 @@ def test_a_dead_hexarotor_rotor_leaves_no_margin_at_hover():
 def test_the_rotor_out_trim_is_out_of_reach_of_the_intact_basis(tmp_path):
     """docs/estimation.md's claim: the step from the intact hexarotor's trim to the trim with
     rotor 0 dead lies in the null space of the intact allocation, so the perturbation basis
-    P = B_c^+ diag(.) (the span of B_c^T) has no component along it. The dead trim is the
-    model analysis's own, on the model with rotor 0's gear zeroed."""
+    P = B_c^+ diag(.) (the span of B_c^T) has no component along it, and the hover that the
+    basis can reach with rotor 0 dead is out of bounds. The dead trim is the model analysis's
+    own, on the model with rotor 0's gear zeroed."""
     path = PACKAGE_MODELS / "hexarotor.xml"
     intact = analyse(str(path))
     text = path.read_text()
@@ -319,3 +320,15 @@ def test_the_rotor_out_trim_is_out_of_reach_of_the_intact_basis(tmp_path):
     # The step's component in the basis's span, relative to the step: zero to round-off.
     Q, _ = np.linalg.qr(intact.perturbation)                               # (6, 4)
     assert np.linalg.norm(Q.T @ step) < 1e-9 * np.linalg.norm(step)
+    # Nor does knowing only the lost wrench help: the one command in trim + span(P) whose live
+    # rotors give the hover wrench (Fz and the three torques) asks dead rotor 0 for three times
+    # the trim, 12.26 N, above its 10 N bound, the live ones for the dead trim's 6.13 N. The
+    # 4 x 4 solve has a condition number of ~2e3: round-off ~1e-12 N.
+    rows = [2, 3, 4, 5]
+    reach = dead.allocation[rows] @ intact.perturbation                     # (4, 4)
+    c = np.linalg.solve(reach, intact.allocation[rows] @ intact.trim
+                        - dead.allocation[rows] @ intact.trim)
+    u = intact.trim + intact.perturbation @ c
+    t = intact.trim[0]
+    np.testing.assert_allclose(u, [3 * t, 1.5 * t, 1.5 * t, 0, 1.5 * t, 1.5 * t], atol=1e-9)
+    assert u[0] > intact.ctrl_hi[0]
