@@ -55,9 +55,8 @@ import numpy as np
 
 from ..controller_base import (SamplingController, cycle_info, fraction, option, positive_int,
                                positive_number)
-from ..errors import UserError
-from .common import (SamplerParams, member_scales, next_plan_state, noise_scale_option,
-                     objective, scored_forecast)
+from .common import (SamplerParams, check_shares, member_scales, member_shares,
+                     next_plan_state, noise_scale_option, objective, scored_forecast)
 
 
 @dataclass(frozen=True)
@@ -72,17 +71,13 @@ class CEMParams(SamplerParams):
     @property
     def sizes(self) -> tuple[int, ...]:
         """Members per iteration, summing to E; the first takes the remainder."""
-        q, r = divmod(self.ensemble, self.iterations)
-        return (q + r,) + (q,) * (self.iterations - 1)
+        return member_shares(self.ensemble, self.iterations)
 
     def elites(self, n: int) -> int:
         return min(n, max(2, int(self.elite_fraction * n + 1e-9)))
 
     def checked(self, name: str) -> "CEMParams":
-        if min(self.sizes) < 2:
-            raise UserError(f"invalid configuration: controller_options {name}.iterations = "
-                            f"{self.iterations} leaves fewer than 2 of the {self.ensemble} "
-                            "members per iteration")
+        check_shares(name, self.ensemble, self.iterations, "iteration")
         return self
 
 

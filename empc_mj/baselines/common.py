@@ -179,16 +179,26 @@ class RefiningParams(SamplerParams):
 
     @property
     def sizes(self) -> tuple[int, ...]:
-        """Members per pass, summing to E; the first takes the remainder (as CEM's)."""
-        q, r = divmod(self.ensemble, self.iterations)
-        return (q + r,) + (q,) * (self.iterations - 1)
+        """Members per pass (``member_shares``)."""
+        return member_shares(self.ensemble, self.iterations)
 
     def checked(self, name: str) -> "RefiningParams":
-        if min(self.sizes) < 2:
-            raise UserError(f"invalid configuration: controller_options {name}.iterations = "
-                            f"{self.iterations} leaves fewer than 2 of the {self.ensemble} "
-                            "members per pass")
+        check_shares(name, self.ensemble, self.iterations, "pass")
         return self
+
+
+def member_shares(ensemble: int, parts: int) -> tuple[int, ...]:
+    """E members split over ``parts`` passes or iterations, summing to E, the first taking the
+    remainder: 100 over 3 -> (34, 33, 33)."""
+    q, r = divmod(ensemble, parts)
+    return (q + r,) + (q,) * (parts - 1)
+
+
+def check_shares(name: str, ensemble: int, parts: int, per: str) -> None:
+    """One ``UserError`` line where ``iterations`` leaves a share of fewer than 2 members."""
+    if min(member_shares(ensemble, parts)) < 2:
+        raise UserError(f"invalid configuration: controller_options {name}.iterations = "
+                        f"{parts} leaves fewer than 2 of the {ensemble} members per {per}")
 
 
 def sampling_cycle(params, sh, choose, nominal: bool, periods: int):
