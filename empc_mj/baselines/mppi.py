@@ -8,9 +8,10 @@ EMPC's performance index J (``common.objective``), and take the exponentially we
 
 The first pass is centred on the last applied command (the trim on the first cycle), each
 later one on the last pass's mean at ``anneal`` times its spread (``common.sampling_cycle``),
-and the last mean is applied. Commands are held over the horizon (one knot) unless ``knots``
-says otherwise, so the "shift" of the nominal sequence is the identity: the next cycle is
-centred on the applied command, as in EMPC. Rollouts per cycle: E, split over the passes.
+and the last mean is applied. With the held command (one knot, the default) the "shift" of the
+nominal sequence is the identity: the next cycle is centred on the applied command, as in
+EMPC; with ``knots`` it is the plan shifted a period. Rollouts per cycle: E, split over the
+passes.
 
 Options (``controller_options``):
 
