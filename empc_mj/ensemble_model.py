@@ -64,14 +64,15 @@ def init(params: EstimatorParams, x0, key, ensemble: int) -> EnsembleState:
         eps = Q * jnp.sign(jnp.diag(R)) * jnp.sqrt(ensemble - 1.0)        # (E, n) exact moments
     members = x0 + groups(params.state_std) * eps[:, :12]
     members = jnp.where(ANGLE_MASK, wrap_angle(members), members)
-    theta = NOMINAL[list(params.columns)] + params.theta_std * eps[:, 12:]
+    theta = params.nominal[list(params.columns)] + params.theta_std * eps[:, 12:]
     return EnsembleState(members, theta)
 
 
 def physical(params: EstimatorParams, theta):
-    """theta (E, P) -> the canonical physical parameters (E, 11): estimated columns from theta,
-    the rest nominal."""
-    phys = jnp.broadcast_to(jnp.asarray(NOMINAL, theta.dtype), (theta.shape[0], len(PHYSICAL)))
+    """theta (E, P) -> the canonical physical parameters (E, 11), or (E, 11 + nu) with ``rotors``:
+    estimated columns from theta, the rest nominal."""
+    phys = jnp.broadcast_to(jnp.asarray(params.nominal, theta.dtype),
+                            (theta.shape[0], params.width))
     return phys.at[:, list(params.columns)].set(theta) if params.columns else phys
 
 
@@ -110,15 +111,19 @@ def member_model(mx, vehicle: Vehicle, phys):
     reaction alike), the body's inertial frame shifted. ``phys`` (11,) may be a vmapped tracer,
     so the fields come out batched. Only the vehicle's own body changes: the models it accepts
     are one rigid body (model.py); ``body_subtreemass`` of the body follows its mass (MJX's
-    smooth dynamics do not read it, the world body's is left as loaded). ``mx`` must come from
+    smooth dynamics do not read it, the world body's is left as loaded). With (11 + nu,)
+    parameters each actuator's gear is also scaled by its own efficiency. ``mx`` must come from
     ``member_base_model`` for a COM offset to act fully."""
     b = vehicle.body_id
     s = phys[6]
+    gear = mx.actuator_gear * phys[7]
+    if phys.shape[-1] > len(PHYSICAL):                        # the per-rotor efficiencies
+        gear = gear * phys[len(PHYSICAL):, None]
     return mx.tree_replace({
         "body_mass": mx.body_mass.at[b].multiply(s),
         "body_inertia": mx.body_inertia.at[b].multiply(s),
         "body_subtreemass": mx.body_subtreemass.at[b].multiply(s),
-        "actuator_gear": mx.actuator_gear * phys[7],
+        "actuator_gear": gear,
         "body_ipos": mx.body_ipos.at[b].add(phys[8:11]),
     })
 
@@ -155,7 +160,7 @@ def member_base_model(vehicle: Vehicle) -> mujoco.MjModel:
 def make_member_step(vehicle: Vehicle, control_period: float, max_dt: float = 0.125,
                      integrator: str = "rk4") -> Callable:
     """Return ``step(members, phys, ctrl) -> members``, jitted: one control period for every
-    member, (E, 12), (E, 11), (nu,) or (E, nu) -> (E, 12).
+    member, (E, 12), (E, 11) (or (E, 11 + nu), ``physical``), (nu,) or (E, nu) -> (E, 12).
 
     The period is covered by whole steps of at most ``max_dt`` (``plant.steps_per_period``) of
     ``integrate.rk_step`` (``"rk4"`` or ``"rk6"``) over ``dynamics.smooth_qacc`` with applied
@@ -180,7 +185,7 @@ def make_member_step(vehicle: Vehicle, control_period: float, max_dt: float = 0.
     layout, rest = JointLayout(model), mjx.make_data(mx)
     qa, va = vehicle.qpos_adr, vehicle.qvel_adr
 
-    def one(x, phys, ctrl):                                   # (12,), (11,), (nu,) -> (12,)
+    def one(x, phys, ctrl):                                   # (12,), (11[+nu],), (nu,)
         q7, v6 = state_to_free_joint(x)
         qpos = rest.qpos.astype(x.dtype).at[qa:qa + 7].set(q7)
         qvel = rest.qvel.astype(x.dtype).at[va:va + 6].set(v6)

@@ -5,7 +5,8 @@ Checked when a ``RunConfig`` is validated, without importing JAX or MJX (as
 
 * ``estimator``: ``"none"`` (the controller sees the measurement, with the model's nominal
   parameters) or ``"enkf"`` (``estimator.analyse`` on the forecast's engine, every period);
-* ``estimate``: names of ``PARAMETERS`` augmented to the state, in the order of theta;
+* ``estimate``: names of ``PARAMETERS`` augmented to the state, in the order of theta
+  (``rotors``, one efficiency per actuator, reads the actuator count from the model);
 * ``observe``: ``"state"`` (all 12 variables) or ``"pose"`` (position and attitude);
 * ``obs_noise``: the filter's observation-noise std where the sensor has none, per group
   (``SENSOR_GROUPS``) or one number for all; elsewhere R is the sensor's white-noise sigma;
@@ -35,13 +36,17 @@ PHYSICAL = ("force_x", "force_y", "force_z",      # N, world frame, at the vehic
             "thrust_scale",                       # x actuator_gear (force and reaction torque)
             "com_x", "com_y", "com_z")            # m, body_ipos offset in the body frame
 NOMINAL = np.array([0.0] * 6 + [1.0, 1.0] + [0.0] * 3)   # (11,) the model as loaded
+# With ``rotors`` estimated, nu columns follow: actuator i's efficiency, x its gear (force and
+# yaw reaction), 1 as loaded, 0 for a dead rotor; the canonical vector is then (11 + nu,).
+EFFICIENCY = "efficiency_{}"
 
 
 class Block(NamedTuple):
     """One name of ``estimate``: its columns of ``PHYSICAL`` and the settings of its spread."""
-    columns: tuple[int, ...]      # indices into PHYSICAL
+    columns: tuple[int, ...]      # indices into PHYSICAL (per_actuator: none, see below)
     std: tuple[str, ...]          # EstimatorParams field giving each column's prior std
     rate: tuple[str, ...]         # ... and its random-walk rate (per sqrt(s))
+    per_actuator: bool = False    # one column per actuator, after PHYSICAL's, std/rate shared
 
 
 PARAMETERS = {
@@ -50,6 +55,7 @@ PARAMETERS = {
     "mass": Block((6,), ("mass_std",), ("mass_rate",)),
     "thrust": Block((7,), ("thrust_std",), ("thrust_rate",)),
     "com": Block((8, 9, 10), ("com_std",) * 3, ("com_rate",) * 3),
+    "rotors": Block((), ("rotor_std",), ("rotor_rate",), per_actuator=True),
 }
 
 
@@ -79,12 +85,20 @@ class EstimatorParams:
     mass_rate: float = 0.005       # 1 / sqrt(s)
     thrust_rate: float = 0.005     # 1 / sqrt(s)
     com_rate: float = 0.001        # m / sqrt(s)
+    # A rotor's efficiency: a prior of 10 % (a worn or mismatched propeller), walking by its
+    # prior std in ~100 s. Faster walks drift where the filter cannot see: a hexarotor's six
+    # efficiencies meet four wrench components, and at 0.05 / sqrt(s) its hover wandered 11 cm.
+    rotor_std: float = 0.1         # scale
+    rotor_rate: float = 0.01       # 1 / sqrt(s)
     # The 12-state: prior std and additive process noise, per group (position m, attitude rad,
     # velocity m/s, Euler-angle rate rad/s). The process noise stands for the forecast's own
     # error (integration, unmodelled dynamics); zero position/attitude noise: those are
     # integrals of the velocities, which carry it.
     state_std: tuple[float, float, float, float] = (0.01, 0.01, 0.01, 0.01)
     state_rate: tuple[float, float, float, float] = (0.0, 0.0, 0.01, 0.01)
+    # The vehicle's actuator count, for ``rotors`` (``EstimationSettings.from_config`` reads it
+    # from the model); not an option.
+    actuators: int = 0
 
     def __post_init__(self):
         estimate = (self.estimate,) if isinstance(self.estimate, str) else tuple(self.estimate)
@@ -95,8 +109,12 @@ class EstimatorParams:
                 raise UserError(f"estimate: unknown parameter {name!r} (known: {known})")
         if len(set(estimate)) != len(estimate):
             raise UserError(f"estimate: a parameter is named twice in {list(estimate)}")
+        if isinstance(self.actuators, bool) or not isinstance(self.actuators, int) or (
+                self.actuators < ("rotors" in estimate)):
+            raise UserError(f"estimate rotors needs the vehicle's actuator count, got "
+                            f"{self.actuators!r}")
         for f in fields(self):
-            if f.name == "estimate":
+            if f.name in ("estimate", "actuators"):
                 continue
             value = getattr(self, f.name)
             values = tuple(value) if isinstance(value, (tuple, list)) else (value,)
@@ -113,18 +131,46 @@ class EstimatorParams:
                     raise UserError(f"{f.name} must be finite and {need}, got {v!r}")
 
     @property
+    def efficiencies(self) -> int:
+        """The per-actuator efficiency columns of the canonical vector: nu with ``rotors``."""
+        return self.actuators if "rotors" in self.estimate else 0
+
+    @property
+    def width(self) -> int:
+        """The canonical physical vector's length: ``PHYSICAL``, then the efficiencies."""
+        return len(PHYSICAL) + self.efficiencies
+
+    @property
+    def nominal(self) -> np.ndarray:
+        """(width,) the model as loaded: ``NOMINAL``, every rotor at efficiency 1."""
+        return np.concatenate([NOMINAL, np.ones(self.efficiencies)])
+
+    def _block_columns(self, name: str) -> tuple[int, ...]:
+        block = PARAMETERS[name]
+        if block.per_actuator:
+            return tuple(range(len(PHYSICAL), len(PHYSICAL) + self.actuators))
+        return block.columns
+
+    @property
     def columns(self) -> tuple[int, ...]:
-        """theta's columns in PHYSICAL, (P,)."""
-        return tuple(c for name in self.estimate for c in PARAMETERS[name].columns)
+        """theta's columns in the canonical vector, (P,)."""
+        return tuple(c for name in self.estimate for c in self._block_columns(name))
 
     @property
     def names(self) -> tuple[str, ...]:
         """theta's column names (the ``params`` of a trajectory), (P,)."""
-        return tuple(PHYSICAL[c] for c in self.columns)
+        return tuple(PHYSICAL[c] if c < len(PHYSICAL) else EFFICIENCY.format(c - len(PHYSICAL))
+                     for c in self.columns)
 
     def _per_column(self, which: str) -> np.ndarray:
-        return np.array([getattr(self, f) for name in self.estimate
-                         for f in getattr(PARAMETERS[name], which)], dtype=float)
+        values = []
+        for name in self.estimate:
+            block = PARAMETERS[name]
+            settings = getattr(block, which)          # field names, one per column
+            if block.per_actuator:                    # ... or one for every actuator's
+                settings = settings * self.actuators
+            values += [getattr(self, f) for f in settings]
+        return np.array(values, dtype=float)
 
     @property
     def theta_std(self) -> np.ndarray:
@@ -179,13 +225,15 @@ class EstimationSettings:
         if config.observe not in OBSERVE:
             bad(f"observe must be one of {', '.join(OBSERVE)}, got {config.observe!r}")
         options = dict(config.estimator_options or {})
-        own = {f.name for f in fields(EstimatorParams)} - {"estimate"}
+        own = {f.name for f in fields(EstimatorParams)} - {"estimate", "actuators"}
         unknown = sorted(set(options) - own - set(FILTER_OPTIONS))
         if unknown:
             bad(f"unknown estimator_options: {', '.join(unknown)} "
                 f"(known: {', '.join(sorted(own | set(FILTER_OPTIONS)))})")
+        estimate = (config.estimate,) if isinstance(config.estimate, str) else config.estimate
         try:
-            params = EstimatorParams(estimate=tuple(config.estimate),
+            actuators = model_actuators(config.model) if "rotors" in estimate else 0
+            params = EstimatorParams(estimate=tuple(estimate), actuators=actuators,
                                      **{k: v for k, v in options.items() if k in own})
         except UserError as exc:
             bad(str(exc))
@@ -215,6 +263,12 @@ class EstimationSettings:
         return cls(kind=config.estimator, params=params, observe=config.observe,
                    obs_noise=tuple(float(v) for v in r), ensemble=ensemble,
                    inflation=float(inflation), plan_with=plan_with, analysis=analysis)
+
+
+def model_actuators(path) -> int:
+    """The actuator count of the MJCF at ``path`` (``rotors`` has a column per actuator)."""
+    from .model import load_model      # MuJoCo only where a per-actuator parameter needs it
+    return int(load_model(path).nu)
 
 
 def observation_noise(config) -> np.ndarray:

@@ -130,7 +130,8 @@ def make_forecast(vehicle: Vehicle, spec: ForecastSpec, parametric: bool = False
     states (E, outputs, 12): the paper's state at the end of each control period (of each step
     when a step spans several periods, ``ForecastSpec``); the last is the horizon's.
 
-    ``parametric``: each member also carries its own physical parameters, phys (E', 11)
+    ``parametric``: each member also carries its own physical parameters, phys (E', 11) or
+    (E', 11 + nu)
     (``estimation_settings.PHYSICAL``: an external wrench, mass, thrust and COM), as batched
     ``mjx.Model`` fields (``ensemble_model.member_qacc``); member e takes row e mod E' (the
     estimator's members paired with the controls). ``phys=None`` there is the nominal model.

@@ -16,6 +16,9 @@ Cases (the paper's quadrotor unless said; errors are of the true state):
   within 1 mm of ``estimator="none"``'s.
 * ``waypoints-noisy``: Experiment 2 on the ``px4`` sensor (no goal of the issue's: the world
   table's row). Shown: waypoints reached, cross-track RMS.
+* ``circle-weak-rotor``: the circle with rotor 0 at 85 % of its thrust, flown with the wrench
+  estimated and with ``rotors`` (an efficiency per actuator). Shown: the tracking RMS against
+  the intact vehicle's 3.4 mm (met: within 5 mm).
 
 A noise-free measurement gets the filter's tolerance ``obs_noise`` = 1e-3 (m, rad, m/s, rad/s).
 Prints a Markdown table; ``--out`` also writes one JSON row per run.
@@ -47,7 +50,11 @@ CASES = {
     "twin-noise": ("climb", {"sensor_noise": WHITE_PX4}),   # + CONSISTENT
     "twin-exact": ("climb", {}),
     "waypoints-noisy": ("waypoints-noisy", {}),
+    "circle-weak-rotor": ("circle", {"plant_scale": {"rotor_efficiency": [0.85, 1, 1, 1]}}),
 }
+# The filters flown after "none": the default estimate (the wrench), and where a case says so
+# other ``estimate`` lists too (the column "estimator" reads enkf:<names>).
+FILTERS = {"circle-weak-rotor": [("wrench",), ("rotors",)]}
 
 
 def goal(case: str, m: dict, result, reference) -> tuple[str, bool]:
@@ -75,6 +82,8 @@ def goal(case: str, m: dict, result, reference) -> tuple[str, bool]:
         ct = m.get("cross_track_rms_m")
         return (f"{m['waypoints_reached']} waypoints, cross-track RMS "
                 f"{'n/a' if ct is None else f'{ct:.3g} m'}", m["waypoints_reached"] >= 5)
+    if case == "circle-weak-rotor":
+        return f"tracking RMS {m['tracking_rms_m']:.3g} m", m["tracking_rms_m"] <= 5e-3
     if case == "twin-exact":
         if reference is None or len(reference) != len(x):
             return "no reference", False
@@ -103,9 +112,12 @@ def main() -> None:
         for controller in args.controllers:
             for seed in range(args.seeds):
                 reference = None
-                for estimator in ("none", "enkf"):
-                    extra = ENKF if estimator == "enkf" else {}
-                    if estimator == "enkf" and case == "twin-noise":
+                filters = [("enkf", names) for names in FILTERS.get(case, [("wrench",)])]
+                for estimator, names in [("none", ()), *filters]:
+                    extra = {**ENKF, "estimate": names} if estimator == "enkf" else {}
+                    if estimator == "enkf" and case in FILTERS:
+                        estimator = f"enkf:{','.join(names)}"
+                    if case == "twin-noise" and estimator == "enkf":
                         extra = {**extra, "estimator_options": CONSISTENT}
                     options = {} if controller == "empc" else args.controller_options
                     config = dataclasses.replace(default_config(scenario), **changes, **extra,

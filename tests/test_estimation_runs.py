@@ -111,6 +111,28 @@ def test_the_filter_finds_the_payload_and_the_climb_settles(payload):
     assert settle_t is not None and settle_t <= 20.0 and err[-1] <= 5e-3, (settle_t, err[-1])
 
 
+def test_a_weak_rotor_is_found_by_its_efficiency_and_the_climb_holds():
+    """Rotor 1 at 90 % of its thrust from the start (``rotor_failure`` at t = 0, efficiency 0.9):
+    without an estimate the climb ends 1.3 m off its goal; with ``rotors`` (an efficiency per
+    actuator among the filter's parameters) the filter puts rotor 1 at 0.9 within three
+    posterior sigmas (~0.01; the others at 1) and the climb ends within 5 mm (30 s; measured
+    1.1 mm, 1.31 m without).
+    The weak rotor costs 0.49 N of thrust at the arm, so a miss of ~1 m is the vehicle's own
+    answer to an unmodelled torque of 0.12 N m, not a marginal effect."""
+    weak = {"rotor_failure": {"rotor": 1, "time": 0.0, "efficiency": 0.9}, "duration": 30.0}
+    without = simulate(dataclasses.replace(default_config("climb"), **weak).validated())
+    found = simulate(enkf("climb", estimate=("rotors",), **weak))
+    assert without.status == found.status == "ok"
+    miss = [np.linalg.norm(r.trajectory.state[-1, :3] - r.trajectory.goal[-1, :3])
+            for r in (without, found)]
+    assert miss[0] > 0.5 and miss[1] <= 5e-3, miss
+    traj = found.trajectory
+    assert traj.params.shape[1] == 4
+    truth = np.array([1.0, 0.9, 1.0, 1.0])
+    assert np.all(np.abs(traj.params[-1] - truth) < 3 * traj.params_std[-1]), traj.params[-1]
+    assert np.all(np.abs(traj.params[-1] - truth) < 0.02)
+
+
 def test_one_compiled_call_per_cycle(payload):
     """Estimation and control share one compiled program, compiled once for the run."""
     from empc_mj.controllers import build_controller

@@ -213,6 +213,17 @@ def test_params_validation_is_one_line():
     want = NOMINAL.copy()
     want[[8, 9, 10, 6]] = [0.01, 0.02, 0.03, 1.1]
     np.testing.assert_allclose(phys, want[None], rtol=1e-6)
+    # rotors: one efficiency per actuator, after the 11 canonical columns, the spread shared
+    with pytest.raises(UserError, match="actuator count"):
+        EstimatorParams(estimate=("rotors",))
+    p = EstimatorParams(estimate=("rotors", "mass"), actuators=3, rotor_std=0.2)
+    assert p.names == ("efficiency_0", "efficiency_1", "efficiency_2", "mass_scale")
+    assert p.columns == (11, 12, 13, 6) and p.width == 14
+    np.testing.assert_array_equal(p.theta_std, [0.2, 0.2, 0.2, 0.1])
+    phys = np.asarray(physical(p, jnp.asarray([[0.5, 0.9, 1.0, 1.2]])))
+    np.testing.assert_allclose(phys, np.concatenate([NOMINAL, [0.5, 0.9, 1.0]])[None]
+                               + np.eye(14)[6] * 0.2, rtol=1e-6)
+    assert EstimatorParams(estimate=("mass",), actuators=3).width == 11   # no rotors: as before
 
 
 def test_prior_and_random_walk_have_the_stated_spreads():
@@ -288,8 +299,8 @@ def edited_model(vehicle, phys):
     body.mass = body.mass * phys[6]
     body.inertia = body.inertia * phys[6]
     body.ipos = body.ipos + phys[8:11]
-    for act in spec.actuators:
-        act.gear = act.gear * phys[7]
+    for i, act in enumerate(spec.actuators):
+        act.gear = act.gear * phys[7] * (phys[11 + i] if len(phys) > 11 else 1.0)
     return spec.compile()
 
 
@@ -319,13 +330,15 @@ class CPlant:
                                    self.d.qvel[self.va:self.va + 6])
 
 
-def test_member_step_matches_c_mujoco_with_every_parameter(vehicle, step):
+@pytest.mark.parametrize("rotors", [False, True], ids=["physical", "with-rotors"])
+def test_member_step_matches_c_mujoco_with_every_parameter(vehicle, step, rotors):
     """Members in generic states (tilted, turning, moving) with every parameter off nominal at
     once, against C MuJoCo on a model edited the same way (``CPlant``). The forecast's
     RK4 at 0.125 s sits ~1e-5 from the plant's at 5 ms on such a period (integrate.py), the
     torque's per-step hold in the reference another ~1e-5 rad/s (tau / I * omega * dt * T), and
     float32 ~1e-6: tolerance 2e-4 on every variable (measured: 5.0e-5 at most), against effects
-    of the parameters of 1e-2 and more (checked: the nominal model's step differs by more)."""
+    of the parameters of 1e-2 and more (checked: the nominal model's step differs by more).
+    ``with-rotors``: each actuator's efficiency too (``rotors``, 0.5 to 1.1, the gear scaled)."""
     rng = np.random.default_rng(8)
     n = 4
     x = np.zeros((E, 12))
@@ -338,9 +351,14 @@ def test_member_step_matches_c_mujoco_with_every_parameter(vehicle, step):
     phys[:n, 6:8] = 1.0 + rng.uniform(-0.15, 0.15, size=(n, 2))
     phys[:n, 8:11] = rng.normal(scale=0.02, size=(n, 3))
     ctrl = vehicle.trim * (1.0 + 0.1 * rng.normal(size=vehicle.nu))
+    nominal_phys = np.tile(NOMINAL, (E, 1))
+    if rotors:
+        phys = np.concatenate([phys, np.ones((E, vehicle.nu))], axis=1)
+        phys[:n, 11:] = rng.uniform(0.5, 1.1, size=(n, vehicle.nu))
+        nominal_phys = np.concatenate([nominal_phys, np.ones((E, vehicle.nu))], axis=1)
     out = np.asarray(step(jnp.asarray(x, jnp.float32), jnp.asarray(phys, jnp.float32),
                           jnp.asarray(ctrl, jnp.float32)))
-    nominal = np.asarray(step(jnp.asarray(x, jnp.float32), jnp.asarray(np.tile(NOMINAL, (E, 1)),
+    nominal = np.asarray(step(jnp.asarray(x, jnp.float32), jnp.asarray(nominal_phys,
                               jnp.float32), jnp.asarray(ctrl, jnp.float32)))
     worst = 0.0
     for e in range(n):
@@ -377,6 +395,9 @@ def test_forecast_and_analysis_trace_as_one_program(vehicle, step):
 TWINS = {
     "mass": dict(truth={6: 1.1}, lift=1.1, tol=[0.005]),
     "wrench": dict(truth={0: 0.5, 2: -1.5, 5: 0.05}, lift=1.0, tol=[0.1] * 3 + [0.01] * 3),
+    # rotor 1 at 80 %, flown at trim / efficiency so that the plant hovers on average: one
+    # steady command identifies all four efficiencies (B diag(u) eta = the wrench, B 4 x 4)
+    "rotors": dict(truth={11: 1.0, 12: 0.8, 13: 1.0, 14: 1.0}, lift=1.0, tol=[0.01] * 4),
 }
 
 
@@ -396,12 +417,14 @@ def test_identical_twin_learns_the_parameter(vehicle, step, case):
     within 1.1e-3 of 1.1 (posterior std ~1e-3), force within 0.034 N (std ~0.022 N), every
     error within 2 std."""
     twin = TWINS[case]
-    phys = NOMINAL.copy()
+    params = EstimatorParams(estimate=(case,), state_rate=(0.0, 0.0, 1e-3, 1e-3),
+                             force_rate=1e-2, torque_rate=1e-3, mass_rate=1e-3,
+                             rotor_rate=1e-3, actuators=vehicle.nu)
+    phys = params.nominal.copy()
     phys[list(twin["truth"])] = list(twin["truth"].values())
     plant = CPlant(vehicle, phys, np.zeros(12))
-    truth = phys[list(EstimatorParams(estimate=(case,)).columns)]
-    params = EstimatorParams(estimate=(case,), state_rate=(0.0, 0.0, 1e-3, 1e-3),
-                             force_rate=1e-2, torque_rate=1e-3, mass_rate=1e-3)
+    truth = phys[list(params.columns)]
+    flown = vehicle.trim / phys[11:] if case == "rotors" else vehicle.trim
     r = np.full(6, 0.005)
     rng = np.random.default_rng(0)
     key = jax.random.key(0)
@@ -409,7 +432,7 @@ def test_identical_twin_learns_the_parameter(vehicle, step, case):
     ens = init(params, x0, key, E)
     nis, K = [], 40
     for k in range(K):
-        u = vehicle.trim * (twin["lift"] + 0.05 * np.sin(0.7 * k))
+        u = flown * (twin["lift"] + 0.05 * np.sin(0.7 * k))
         plant.step(u)
         key, kf = jax.random.split(key)
         ens = forecast(ens, jnp.asarray(u, jnp.float32), kf, step, params, PERIOD)
