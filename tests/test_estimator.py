@@ -413,9 +413,10 @@ def test_identical_twin_learns_the_parameter(vehicle, step, case):
     the run lies in its 95 % chi^2 band (K m = 240 dof: [4.97, 7.12]), a consistent filter.
     Measured over seeds 0-9 (the test runs seed 0): mean NIS 5.81 (mass; 8 of 10 runs inside
     the band, the others at 4.88 and 4.83: the filter's random walks, which the truth lacks, make
-    it a little underconfident) and 5.96 (wrench; 8 of 10, the others at 4.89 and 7.14); mass
-    within 1.1e-3 of 1.1 (posterior std ~1e-3), force within 0.034 N (std ~0.022 N), every
-    error within 2 std."""
+    it a little underconfident), 5.96 (wrench; 8 of 10, the others at 4.89 and 7.14) and 5.71
+    (rotors; 9 of 10, the other at 4.77); mass within 1.1e-3 of 1.1 (posterior std ~1e-3), force
+    within 0.034 N (std ~0.022 N), every efficiency within 2.2e-3 (std ~1.4e-3), every error
+    within 2 std."""
     twin = TWINS[case]
     params = EstimatorParams(estimate=(case,), state_rate=(0.0, 0.0, 1e-3, 1e-3),
                              force_rate=1e-2, torque_rate=1e-3, mass_rate=1e-3,
