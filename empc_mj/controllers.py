@@ -52,16 +52,7 @@ def controller_params(config):
         raise UserError(f"invalid configuration: controller {config.controller} plans one "
                         f"command per period; control_knots must be 1 or horizon_steps "
                         f"({config.horizon_steps}), got {config.control_knots}")
-    if config.estimator != "none" and not issubclass(cls, SamplingController):
-        raise UserError(f"invalid configuration: controller {config.controller} plans on the "
-                        "host and takes no estimator; use estimator none, or a controller on "
-                        f"the shared forecast ({', '.join(sampling_controllers())})")
     return cls.params_type.from_config(config)
-
-
-def sampling_controllers() -> list[str]:
-    """The controllers on the shared MJX forecast (the ones an estimator can feed)."""
-    return [n for n, c in CONTROLLERS.items() if issubclass(c, SamplingController)]
 
 
 def check_options(config) -> None:
@@ -81,7 +72,5 @@ def compute_budget(config) -> tuple[int, int]:
 def build_controller(config, vehicle, options: RuntimeOptions = DEFAULT_OPTIONS):
     """``config``'s controller, with its estimator (``estimator="enkf"``) in the same cycle."""
     params, cls = controller_params(config), CONTROLLERS[config.controller]
-    if not issubclass(cls, SamplingController):        # NMPC: no estimator (controller_params)
-        return cls(vehicle, forecast_spec(config), params, options)
     return cls(vehicle, forecast_spec(config), params, options,
                EstimationSettings.from_config(config))

@@ -12,7 +12,9 @@ Each cycle, given the measurement y_k (in the call's qpos/qvel slots, the free j
    the gain is taken over the parameter posterior, not one guess.
 
 The filter's ensemble rides in the controller's state (``EstimatingState``), through the host
-with the command, as every controller's state does (``cycle_call.jit_cycle``).
+with the command, as every controller's state does (``cycle_call.jit_cycle``). A controller that
+plans on the host (NMPC) runs steps 1 and 2 alone in a jitted call of their own
+(``host_filter``) and plans from the same posterior.
 """
 
 from __future__ import annotations
@@ -60,24 +62,21 @@ def initial_state(control_state, settings: EstimationSettings, members: int):
                            first.copy())
 
 
-def estimating_cycle(inner: Callable, vehicle: Vehicle, settings: EstimationSettings,
-                     control_period: float, max_dt: float, integrator: str,
-                     members: int) -> Callable:
-    """``cycle(state: EstimatingState, qpos, qvel, goal, key)`` around the controller's
-    ``inner(state, qpos, qvel, goal, key, phys)`` (module docstring)."""
+def filter_update(vehicle: Vehicle, settings: EstimationSettings, control_period: float,
+                  max_dt: float, integrator: str, members: int) -> Callable:
+    """``update(state, y, key) -> (posterior EnsembleState, nis, x_mean (12,), theta_mean (P,))``
+    for the filter's part of a cycle (steps 1 and 2 of the module docstring): ``state`` is an
+    ``EstimatingState`` (its ``control`` unread), y (12,) the measured state, ``key`` the
+    cycle's, from which the filter folds its own."""
     params, m = settings.params, settings.observed
     step = make_member_step(vehicle, control_period, min(max_dt, control_period),
                             integrator if integrator in TABLEAUS else "rk4")
-    qa, va = vehicle.qpos_adr, vehicle.qvel_adr
-    qpos0 = np.asarray(vehicle.model.qpos0)
-    nv = vehicle.model.nv
     r = np.asarray(settings.obs_noise, float)                  # (m,)
 
-    def cycle(state: EstimatingState, qpos, qvel, goal, key):
+    def update(state, y, key):
         # The controller keeps the cycle's key, so that with a perfect estimate it draws what
         # it draws without a filter; the filter's draws come from a key folded off it.
         k_init, k_walk = jax.random.split(jax.random.fold_in(key, FILTER_STREAM))
-        y = free_joint_to_state(qpos[qa:qa + 7], qvel[va:va + 6])           # (12,)
         # the first cycle's prior: around the measurement (unobserved variables at rest)
         x0 = jnp.where(jnp.arange(12) < m, y, 0.0)
         fresh = init(params, x0, k_init, members)
@@ -87,6 +86,25 @@ def estimating_cycle(inner: Callable, vehicle: Vehicle, settings: EstimationSett
         post, nis = analyse(prior, y[:m], r, settings.observe, inflation=settings.inflation,
                             method=settings.analysis)
         x_mean, theta_mean = ensemble_mean(post)                              # (12,), (P,)
+        return post, nis, x_mean, theta_mean
+
+    return update
+
+
+def estimating_cycle(inner: Callable, vehicle: Vehicle, settings: EstimationSettings,
+                     control_period: float, max_dt: float, integrator: str,
+                     members: int) -> Callable:
+    """``cycle(state: EstimatingState, qpos, qvel, goal, key)`` around the controller's
+    ``inner(state, qpos, qvel, goal, key, phys)`` (module docstring)."""
+    params = settings.params
+    update = filter_update(vehicle, settings, control_period, max_dt, integrator, members)
+    qa, va = vehicle.qpos_adr, vehicle.qvel_adr
+    qpos0 = np.asarray(vehicle.model.qpos0)
+    nv = vehicle.model.nv
+
+    def cycle(state: EstimatingState, qpos, qvel, goal, key):
+        y = free_joint_to_state(qpos[qa:qa + 7], qvel[va:va + 6])           # (12,)
+        post, nis, x_mean, theta_mean = update(state, y, key)
         q7, v6 = state_to_free_joint(x_mean)
         plan_qpos = jnp.asarray(qpos0, qpos.dtype).at[qa:qa + 7].set(q7)
         plan_qvel = jnp.zeros(nv, qvel.dtype).at[va:va + 6].set(v6)
@@ -103,3 +121,21 @@ def estimating_cycle(inner: Callable, vehicle: Vehicle, settings: EstimationSett
         return ctrl, new_state, info._replace(estimate=estimate)
 
     return cycle
+
+
+def host_filter(vehicle: Vehicle, settings: EstimationSettings, control_period: float,
+                max_dt: float, integrator: str, members: int) -> Callable:
+    """The filter alone, one jitted call a cycle, for a controller that plans on the host
+    (NMPC): ``call(state: EstimatingState, y (12,), key, index) -> (state, Estimate)``, the
+    returned state's ``applied`` left for the caller to set once it has its command."""
+    update = filter_update(vehicle, settings, control_period, max_dt, integrator, members)
+
+    @jax.jit
+    def call(state, y, key, index):
+        post, nis, x_mean, theta_mean = update(state, y, jax.random.fold_in(key, index))
+        _, theta_std = parameter_stats(post)
+        return (EstimatingState(state.control, post.members, post.theta,
+                                jnp.ones((), state.started.dtype), state.applied),
+                Estimate(x_mean, theta_mean, theta_std, nis))
+
+    return call

@@ -34,6 +34,11 @@ integrated) with its multipliers shifted alike: 21 % fewer SQP iterations than t
 (``warm_start = false``: the measured state held, the last command) over the 100 s climb, 8 %
 over the waypoints.
 
+With an estimator (``estimator="enkf"``) the ensemble filter runs first each cycle, in its own
+jitted call on the forecast's MJX engine (``estimating.host_filter``); the problem then starts
+from the posterior mean state, and its dynamics take the parameters' posterior mean as NLP
+parameters (``nmpc_dynamics.continuous_dynamics``, ``width``).
+
 A solve that does not converge (``max_iter``, a failed line search, NaN from a vehicle tumbling
 past pitch pi/2) still returns its last iterate's first command clipped to the ranges, or the
 warm start's where that is not finite: never NaN. ``solve_log`` keeps each cycle's times,
@@ -49,11 +54,13 @@ import time
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from .controller_base import (ControllerParams, boolean, one_of, option, positive_int,
                               positive_number)
 from .cycle_call import CycleInfo
+from .estimation_settings import EstimationSettings
 from .model import Vehicle
 from .nmpc_dynamics import casadi_module, rk4_period
 from .plant import steps_per_period
@@ -106,6 +113,7 @@ class NMPCState(NamedTuple):
     warm: bool           # whether X and U hold a solution to start from
     lam_x: np.ndarray = None    # (n_w,) the last solution's bound multipliers
     lam_g: np.ndarray = None    # (n_g,) its gap multipliers
+    filter: object = None       # with an estimator: its ``estimating.EstimatingState``
 
 
 @dataclass(frozen=True)
@@ -132,13 +140,16 @@ def effort_weight(vehicle: Vehicle, sigma: float) -> np.ndarray:
     return np.vstack([P_pinv, outside]) / sigma                    # (k + nu, nu)
 
 
-def build_problem(vehicle: Vehicle, p: NMPCParams) -> _Problem:
+def build_problem(vehicle: Vehicle, p: NMPCParams, width: int = 0) -> _Problem:
     """Direct multiple shooting: w = [x_0..x_N (12 each), v_0..v_{N-1} (nu each)] with the
     commands scaled to their ranges, u = lo + (hi - lo) v, so that every vehicle's NLP is of
-    the same size in its unknowns; parameters [x_meas, goal, u_prev]."""
+    the same size in its unknowns; parameters [x_meas, goal, u_prev], then with ``width`` the
+    estimator's physical parameters (``width`` of them) the dynamics take."""
     ca = casadi_module()
     N, nu = p.horizon_steps, vehicle.nu
-    F = rk4_period(vehicle, p.control_period, p.substeps)
+    model = rk4_period(vehicle, p.control_period, p.substeps, width)
+    phys = ca.SX.sym("phys", width) if width else None
+    F = (lambda x, u: model(x, u, phys)) if width else model   # noqa: E731
     lo, hi = vehicle.ctrl_lo, vehicle.ctrl_hi
     X = ca.SX.sym("X", 12, N + 1)
     V = ca.SX.sym("V", nu, N)
@@ -158,7 +169,8 @@ def build_problem(vehicle: Vehicle, p: NMPCParams) -> _Problem:
     # in units of min(rho)^2: its gradient in metres, where the solvers' absolute tolerances
     # mean something (the minimiser is the same)
     J = J * float(np.min(p.rho)) ** 2
-    w, par = ca.vertcat(ca.vec(X), ca.vec(V)), ca.vertcat(x_meas, ca.vec(goal), u_prev)
+    w = ca.vertcat(ca.vec(X), ca.vec(V))
+    par = ca.vertcat(x_meas, ca.vec(goal), u_prev, *([phys] if width else []))
     g = ca.vertcat(*gaps)
     nlp = {"x": w, "p": par, "f": J, "g": g}     # vec: column after column, x_0 first
     opts = _solver_options(p)
@@ -172,7 +184,7 @@ def build_problem(vehicle: Vehicle, p: NMPCParams) -> _Problem:
     n_x = 12 * (N + 1)
     lbx = np.concatenate([np.full(n_x, -np.inf), np.zeros(nu * N)])
     ubx = np.concatenate([np.full(n_x, np.inf), np.ones(nu * N)])
-    return _Problem(solver=solver, step=F, cost=ca.Function("J", [w, par], [J]), lbx=lbx,
+    return _Problem(solver=solver, step=model, cost=ca.Function("J", [w, par], [J]), lbx=lbx,
                     ubx=ubx)
 
 
@@ -203,13 +215,26 @@ class NMPC:
     params_type = NMPCParams
 
     def __init__(self, vehicle: Vehicle, spec, params: NMPCParams,
-                 options: RuntimeOptions = DEFAULT_OPTIONS):
+                 options: RuntimeOptions = DEFAULT_OPTIONS,
+                 estimation: EstimationSettings | None = None):
         self.vehicle, self.spec, self.params, self.options = vehicle, spec, params, options
-        key = (vehicle.path, vehicle.sha256, params)
+        self.estimation = estimation if estimation is not None and estimation.on else None
+        width = self.estimation.params.width if self.estimation else 0
+        key = (vehicle.path, vehicle.sha256, params, width)
         if key not in _PROBLEMS:
-            _PROBLEMS[key] = build_problem(vehicle, params)
+            _PROBLEMS[key] = build_problem(vehicle, params, width)
         self.problem = _PROBLEMS[key]
+        self._filter = None
+        if self.estimation is not None:
+            from .estimating import host_filter
+            self._filter = host_filter(vehicle, self.estimation, spec.control_period,
+                                       spec.max_dt, spec.integrator, self.filter_members)
         self.solve_log: dict[int, dict] = {}   # cycle index -> that cycle's solve (``step``)
+
+    @property
+    def filter_members(self) -> int:
+        """The estimator's ensemble size (the run's E unless set)."""
+        return self.estimation.members(self.params.ensemble) if self.estimation else 0
 
     @property
     def rollouts_per_cycle(self) -> int:
@@ -222,17 +247,26 @@ class NMPC:
         self.solve_log = {}
         N, nu = self.params.horizon_steps, self.vehicle.nu
         trim = np.asarray(self.vehicle.trim, float)
+        filter_state = None
+        if self.estimation is not None:
+            from .controller_base import ControllerState
+            from .estimating import initial_state
+            dtype = np.dtype(jax.numpy.result_type(float))
+            filter_state = initial_state(ControllerState(trim.astype(dtype), np.zeros((), dtype)),
+                                         self.estimation, self.filter_members)._replace(
+                                             control=None)
         return NMPCState(center=trim, X=np.zeros((N + 1, 12)), U=np.tile(trim, (N, 1)),
-                         warm=False)
+                         warm=False, filter=filter_state)
 
-    def initial_guess(self, state: NMPCState, x0: np.ndarray):
+    def initial_guess(self, state: NMPCState, x0: np.ndarray, *phys):
         """(X (N+1, 12), U (N, nu)) to start the solve from: the last solution shifted by one
-        period, its last command held once more; else x0 held and the last command."""
+        period, its last command held once more; else x0 held and the last command. ``phys``:
+        the estimated parameters, where the problem takes them."""
         N = self.params.horizon_steps
         if not (state.warm and self.params.warm_start):
             return np.tile(x0, (N + 1, 1)), np.tile(state.center, (N, 1))
         U = np.vstack([state.U[1:], state.U[-1:]])
-        last = np.asarray(self.problem.step(state.X[-1], state.U[-1])).ravel()
+        last = np.asarray(self.problem.step(state.X[-1], state.U[-1], *phys)).ravel()
         X = np.vstack([state.X[1:], last])
         # the measured angles come wrapped to (-pi, pi]: keep the guess on their branch
         turns = np.round((x0 - X[0]) / (2 * math.pi)) * ANGLE_MASK
@@ -261,18 +295,28 @@ class NMPC:
         qpos, qvel = np.asarray(qpos, float), np.asarray(qvel, float)
         x0 = free_joint_to_state(qpos[v.qpos_adr:v.qpos_adr + 7],
                                  qvel[v.qvel_adr:v.qvel_adr + 6])       # (12,)
+        extra, estimate, filter_state = [], None, state.filter
+        if self._filter is not None:      # plan from the filter's posterior mean
+            key = jax.random.key(0) if key is None else key
+            filter_state, estimate = self._filter(filter_state, x0.astype(filter_state.applied.dtype),
+                                                  key, index)
+            estimate = jax.tree.map(lambda a: np.asarray(a, float), estimate)
+            x0 = estimate.state
+            phys = self.estimation.params.nominal.copy()
+            phys[list(self.estimation.params.columns)] = estimate.params
+            extra = [phys]
         goal = np.array(goal, float).reshape(-1, 12)            # (1, 12) or (N, 12)
         # each goal's angles within pi of the state before it (the measured one, then the
         # last goal's): the wrapped error, smoothly
         last = x0
         for j in range(goal.shape[0]):
             goal[j] = last = np.where(ANGLE_MASK, last + wrap_angle(goal[j] - last), goal[j])
-        X0, U0 = self.initial_guess(state, x0)
+        X0, U0 = self.initial_guess(state, x0, *extra)
         span = v.ctrl_hi - v.ctrl_lo
         w0 = np.concatenate([X0.ravel(), ((U0 - v.ctrl_lo) / span).ravel()])
         w0[12 * (N + 1):] = np.clip(w0[12 * (N + 1):], 0.0, 1.0)
         lam_x, lam_g = self.initial_duals(state)
-        sol = prob.solver(x0=w0, p=np.concatenate([x0, goal.ravel(), state.center]),
+        sol = prob.solver(x0=w0, p=np.concatenate([x0, goal.ravel(), state.center, *extra]),
                           lbx=prob.lbx, ubx=prob.ubx, lbg=0.0, ubg=0.0, lam_x0=lam_x,
                           lam_g0=lam_g)
         stats = prob.solver.stats()
@@ -288,8 +332,11 @@ class NMPC:
             "iterations": int(stats.get("iter_count", -1)),
             "status": str(stats.get("return_status", ""))}
         info = CycleInfo(posterior_std=np.zeros(nu), prior_sigma=float(p.spread.sigma0),
-                         forecast_pos=X[-1:, :3], forecast_mean=X[-1])
+                         forecast_pos=X[-1:, :3], forecast_mean=X[-1], estimate=estimate)
         lam_x, lam_g = np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()
         if not (np.all(np.isfinite(lam_x)) and np.all(np.isfinite(lam_g))):
             lam_x, lam_g = None, None
-        return ctrl, NMPCState(center=ctrl, X=X, U=U, warm=True, lam_x=lam_x, lam_g=lam_g), info
+        if filter_state is not None:      # the filter forecasts with the command flown
+            filter_state = filter_state._replace(applied=ctrl.astype(filter_state.applied.dtype))
+        return ctrl, NMPCState(center=ctrl, X=X, U=U, warm=True, lam_x=lam_x, lam_g=lam_g,
+                               filter=filter_state), info

@@ -70,8 +70,6 @@ def test_settings_take_r_from_the_sensor_and_obs_noise_where_it_is_exact():
     ('estimator_options={"force_std": 0}', "force_std must be finite and > 0"),
     ('estimator_options={"plan_with": "best"}', "plan_with must be one of mean, members"),
     ('estimator_options={"analysis": "qr"}', "analysis must be one of svd, gram"),
-    (('controller="nmpc"', 'estimator="enkf"', "obs_noise=0.001"),
-     "controller nmpc plans on the host and takes no estimator"),
 ])
 def test_bad_estimator_input_is_one_line_exit_2(setting, words, tmp_path, capsys):
     sets = [a for item in ((setting,) if isinstance(setting, str) else setting)

@@ -24,7 +24,7 @@ pytest.importorskip("casadi", reason="the peers extra is not installed")
 from empc_mj.cli import main  # noqa: E402
 from empc_mj.controllers import build_controller, check_options  # noqa: E402
 from empc_mj.errors import UserError  # noqa: E402
-from empc_mj.metrics import compute_metrics  # noqa: E402
+from empc_mj.metrics import compute_metrics, settle_time  # noqa: E402
 from empc_mj.model import PACKAGE_MODELS, analyse  # noqa: E402
 from empc_mj.nmpc_dynamics import rk4_period  # noqa: E402
 from empc_mj.scenarios import default_config  # noqa: E402
@@ -77,6 +77,60 @@ def test_dynamics_match_mujoco(path):
         ref = mujoco_period(v, x0, u, 0.25)
         assert np.abs(wrap_error(np.asarray(fine(x0, u)).ravel() - ref)).max() < 1e-9
         assert np.abs(wrap_error(np.asarray(coarse(x0, u)).ravel() - ref)).max() < 2e-5
+
+
+@pytest.mark.parametrize("path", [PACKAGE_MODELS / "quadrotor.xml",
+                                  PACKAGE_MODELS / "hexarotor.xml"], ids=lambda p: p.stem)
+def test_dynamics_with_the_estimators_parameters_match_mujoco(path):
+    """The dynamics on the estimator's parameters (``width`` 11 + nu: a world force and body
+    torque at the COM, mass and inertia scaled, the COM moved, the thrust scale and each
+    rotor's efficiency), every one off nominal at once, against C MuJoCo on a model edited the
+    same way (``test_estimator.CPlant``, the estimator's own reference), stepped at 20 us: it
+    holds the body torque's world direction over each step, a first-order error that on the
+    hexarotor (I = 0.03 kg m^2, torques to 0.16 N m) reached 2e-2 rad/s at the model's 5 ms and
+    falls with the step (<= 8.4e-5 at 20 us; the CasADi side moves by < 4e-6 from 5 to 0.5 ms
+    steps). One 0.25 s period
+    from tilted, turning, moving states, the CasADi RK4 on 5 ms steps: tolerance 2e-4 (as the
+    MJX members'), against parameter effects of 1e-2 and more (checked: the nominal dynamics
+    miss the reference by more)."""
+    from test_estimator import CPlant
+    v = analyse(path)
+    width = 11 + v.nu
+    fine = rk4_period(v, 0.25, int(round(0.25 / v.model.opt.timestep)), width)
+    rng = np.random.default_rng(11)
+    nominal = np.concatenate([[0.0] * 6, [1.0, 1.0], [0.0] * 3, np.ones(v.nu)])
+    for _ in range(4):
+        x0 = np.concatenate([rng.normal(0, 0.5, 3), rng.normal(0, 0.2, 3), rng.normal(0, 0.5, 3),
+                             rng.normal(0, 0.3, 3)])
+        phys = np.concatenate([rng.normal(0, 1.0, 3), rng.normal(0, 0.1, 3),
+                               1 + rng.uniform(-0.15, 0.15, 2), rng.normal(0, 0.02, 3),
+                               rng.uniform(0.5, 1.1, v.nu)])
+        u = np.clip(v.trim * (1 + 0.1 * rng.normal(size=v.nu)), v.ctrl_lo, v.ctrl_hi)
+        plant = CPlant(v, phys, x0)
+        plant.m.opt.timestep = 2e-5
+        plant.step(u)
+        ref = plant.state()
+        got = np.asarray(fine(x0, u, phys)).ravel()
+        assert np.abs(wrap_error(got - ref)).max() < 2e-4, wrap_error(got - ref)
+        assert np.abs(wrap_error(np.asarray(fine(x0, u, nominal)).ravel() - ref)).max() > 1e-2
+
+
+def test_the_filter_feeds_nmpc_and_the_payload_climb_settles():
+    """NMPC takes the estimator like every controller (``estimating.host_filter``, then the
+    NLP on the posterior): with the plant 20 % heavier it hangs 0.56 m low without the filter;
+    with it the missing weight is found (-3.92 N, within three posterior sigmas) and the climb
+    settles (measured: 8.5 s, final 1.4e-6 m), inside the estimator's goal (<= 20 s, <= 5 mm)."""
+    runs = [simulate(nmpc_config("climb-payload", duration=30.0, **extra)) for extra in
+            ({}, {"estimator": "enkf", "obs_noise": 1e-3})]
+    assert all(r.status == "ok" for r in runs)
+    err = [np.linalg.norm(r.trajectory.state[:, :3] - r.trajectory.goal[:, :3], axis=1)
+           for r in runs]
+    assert err[0][-1] > 0.3
+    traj = runs[1].trajectory
+    fz, sd = traj.params[-1, 2], traj.params_std[-1, 2]
+    assert abs(fz + 0.2 * runs[1].vehicle.mass * 9.81) < 3 * sd, (fz, sd)
+    settle = settle_time(traj.t, err[1])
+    assert settle is not None and settle <= 20.0 and err[1][-1] <= 5e-3, (settle, err[1][-1])
 
 
 @pytest.fixture(scope="module")
