@@ -168,6 +168,12 @@ def simulate(config: RunConfig, on_cycle: Callable | None = None,
                     message = (f"{dropped} of {controller.rollouts_per_cycle} forecasts were not "
                                f"finite at t = {t:.3f} s (more than half)")
                     break
+                estimate = getattr(info, "estimate", None)
+                if estimate is not None and not (np.all(np.isfinite(estimate.state))
+                                                 and np.all(np.isfinite(estimate.params))):
+                    status = "diverged"
+                    message = f"the estimator's posterior became non-finite at t = {t:.3f} s"
+                    break
                 if not np.all(np.isfinite(ctrl)):
                     status, message = "diverged", f"non-finite command at t = {t:.3f} s"
                     break

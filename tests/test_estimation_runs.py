@@ -131,6 +131,33 @@ def test_a_weak_rotor_is_found_by_its_efficiency_and_the_climb_holds():
     assert np.all(np.abs(traj.params[-1] - truth) < 0.02)
 
 
+def test_a_non_finite_posterior_stops_the_run_with_its_cause():
+    """A posterior that is not finite (a tumbling vehicle's forecast, seen with NMPC on the
+    hexarotor) stops the run as diverged, naming the estimator, with the rows before it kept;
+    it is never carried on silently. A stand-in controller (no compile) returns the trim and,
+    from cycle 3, a NaN estimate."""
+    from empc_mj.cycle_call import CycleInfo
+    from empc_mj.estimating import Estimate
+
+    class NaNFilter:
+        rollouts_per_cycle = 1
+
+        def init(self):
+            return None
+
+        def step(self, state, qpos, qvel, goal, key, index=0):
+            bad = np.nan if index >= 3 else 0.0
+            est = Estimate(np.full(12, bad), np.zeros(6), np.ones(6), 1.0)
+            info = CycleInfo(posterior_std=np.zeros(4), prior_sigma=0.01,
+                             forecast_pos=np.zeros((1, 3)), forecast_mean=np.zeros(12),
+                             estimate=est)
+            return np.full(4, 4.905), state, info
+
+    r = simulate(enkf("climb", duration=2.0), controller=NaNFilter())
+    assert r.status == "diverged" and "estimator's posterior became non-finite" in r.message
+    assert "t = 0.750 s" in r.message and len(r.trajectory.t) == 3
+
+
 def test_one_compiled_call_per_cycle(payload):
     """Estimation and control share one compiled program, compiled once for the run."""
     from empc_mj.controllers import build_controller
