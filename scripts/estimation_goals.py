@@ -16,6 +16,8 @@ Cases (the paper's quadrotor unless said; errors are of the true state):
   within 1 mm of ``estimator="none"``'s.
 * ``waypoints-noisy``: Experiment 2 on the ``px4`` sensor (no goal of the issue's: the world
   table's row). Shown: waypoints reached, cross-track RMS.
+* ``hexa-rotor-out-short``: the same failure at a 0.05 s period (a 0.5 s horizon), the yaw and
+  its rate left free (rho 1e3), the filter estimating the rotors' efficiencies.
 * ``circle-weak-rotor``: the circle with rotor 0 at 85 % of its thrust, flown with the wrench
   estimated and with ``rotors`` (an efficiency per actuator). Shown: the tracking RMS against
   the intact vehicle's 3.4 mm (met: within 5 mm).
@@ -51,10 +53,13 @@ CASES = {
     "twin-exact": ("climb", {}),
     "waypoints-noisy": ("waypoints-noisy", {}),
     "circle-weak-rotor": ("circle", {"plant_scale": {"rotor_efficiency": [0.85, 1, 1, 1]}}),
+    "hexa-rotor-out-short": ("hexa-rotor-out", {
+        "control_period": 0.05, "horizon_steps": 10,
+        "rho": [1e-3] * 5 + [1e3] + [1e-3] * 5 + [1e3]}),
 }
 # The filters flown after "none": the default estimate (the wrench), and where a case says so
 # other ``estimate`` lists too (the column "estimator" reads enkf:<names>).
-FILTERS = {"circle-weak-rotor": [("wrench",), ("rotors",)]}
+FILTERS = {"circle-weak-rotor": [("wrench",), ("rotors",)], "hexa-rotor-out-short": [("rotors",)]}
 
 
 def goal(case: str, m: dict, result, reference) -> tuple[str, bool]:
@@ -68,7 +73,7 @@ def goal(case: str, m: dict, result, reference) -> tuple[str, bool]:
         return f"{m['waypoints_reached']} waypoints", m["waypoints_reached"] >= 5
     if case == "hover-wind":
         return f"RMS {m['rms_pos_err_m']:.3g} m", m["rms_pos_err_m"] <= 0.02
-    if case == "hexa-rotor-out":
+    if case.startswith("hexa-rotor-out"):
         after = t >= 30.0
         worst = (float(np.linalg.norm(x[after, :3] - result.trajectory.goal[after, :3],
                                       axis=1).max()) if after.any() else float("inf"))
