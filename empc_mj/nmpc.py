@@ -127,7 +127,8 @@ class _Problem:
     ubx: np.ndarray
 
 
-_PROBLEMS: dict = {}     # (vehicle path, sha256, params) -> _Problem
+_PROBLEMS: dict = {}     # (vehicle path, sha256, params, width) -> _Problem
+_FILTERS: dict = {}      # (vehicle path, sha256, estimation, period, dt, integrator, E) -> call
 
 
 def effort_weight(vehicle: Vehicle, sigma: float) -> np.ndarray:
@@ -225,10 +226,14 @@ class NMPC:
             _PROBLEMS[key] = build_problem(vehicle, params, width)
         self.problem = _PROBLEMS[key]
         self._filter = None
-        if self.estimation is not None:
+        if self.estimation is not None:     # one jitted filter per configuration, as _PROBLEMS
             from .estimating import host_filter
-            self._filter = host_filter(vehicle, self.estimation, spec.control_period,
-                                       spec.max_dt, spec.integrator, self.filter_members)
+            args = (self.estimation, spec.control_period, spec.max_dt, spec.integrator,
+                    self.filter_members)
+            key = (vehicle.path, vehicle.sha256, *args)
+            if key not in _FILTERS:
+                _FILTERS[key] = host_filter(vehicle, *args)
+            self._filter = _FILTERS[key]
         self.solve_log: dict[int, dict] = {}   # cycle index -> that cycle's solve (``step``)
 
     @property
@@ -298,8 +303,11 @@ class NMPC:
         extra, estimate, filter_state = [], None, state.filter
         if self._filter is not None:      # plan from the filter's posterior mean
             key = jax.random.key(0) if key is None else key
-            filter_state, estimate = self._filter(filter_state, x0.astype(filter_state.applied.dtype),
-                                                  key, index)
+            y = x0.astype(filter_state.applied.dtype)
+            filter_state, estimate = self._filter(filter_state, y, key, index)
+            # NumPy between cycles, as every controller's state (``cycle_call.jit_cycle``): the
+            # next call's inputs then match the first's, one compilation
+            filter_state = jax.tree.map(np.asarray, filter_state)
             estimate = jax.tree.map(lambda a: np.asarray(a, float), estimate)
             x0 = estimate.state
             phys = self.estimation.params.nominal.copy()
