@@ -18,7 +18,7 @@ attitude (constant in body axes) and I_c = I_o + m [c]x^2 the inertia about the 
 The Euler rates follow from omega = W(eta) eta_dot (``state.euler_rates_to_body_rates``):
 eta_ddot = W^-1 (omega_dot - d(W eta_dot)/d eta  eta_dot).
 
-With ``parametric`` the dynamics also take the estimator's canonical parameters (``phys``,
+With ``width`` > 0 the dynamics also take the estimator's canonical parameters (``phys``,
 ``estimation_settings.PHYSICAL``, then one efficiency per actuator with ``rotors``), as the MJX
 members do (``ensemble_model.member_model``): mass and inertia about the COM scaled by s, the
 COM moved by d (the inertia about the origin and M follow), each actuator's wrench and bias
