@@ -27,7 +27,7 @@ import numpy as np
 
 from .cycle_call import CycleInfo, jit_cycle
 from .errors import UserError
-from .estimating import estimating_cycle, initial_state
+from .estimating import estimating_cycle, first_prior, initial_state, measured_state
 from .estimation_settings import EstimationSettings
 from .forecast import ForecastSpec, make_forecast
 from .model import Vehicle
@@ -157,6 +157,7 @@ class Shared:
 
 
 _CACHE: dict = {}   # (controller, vehicle, spec, params, run settings) -> the compiled call
+_FIRST_PRIOR: dict = {}   # (vehicle, estimation, filter members) -> (measured_state, draw)
 
 
 class SamplingController:
@@ -230,6 +231,18 @@ class SamplingController:
             return state
         return initial_state(state, self.estimation, self.filter_members)
 
+    def _first_prior(self, state, qpos, qvel, key, index):
+        """The filter's prior drawn around the first measurement, ahead of the first cycle
+        (``estimating.first_prior``); a started state passes through."""
+        if np.asarray(state.started) > 0:
+            return state
+        k = (self.vehicle.path, self.vehicle.sha256, self.estimation, self.filter_members)
+        if k not in _FIRST_PRIOR:
+            _FIRST_PRIOR[k] = (measured_state(self.vehicle),
+                               first_prior(self.estimation, self.filter_members))
+        measured, draw = _FIRST_PRIOR[k]
+        return draw(state, measured(qpos, qvel), key, index)
+
     def step(self, state: ControllerState, qpos, qvel, goal, key, index: int = 0):
         """One control cycle from the plant's qpos/qvel with ``fold_in(key, index)``; returns
         (ctrl (nu,) NumPy, state, info) (``cycle_call.jit_cycle``).
@@ -239,6 +252,8 @@ class SamplingController:
         the update and counts them (``info.dropped_members``). The everyday program never
         looks, so it stays the one compiled before, bit for bit.
         """
+        if self.estimation is not None:   # the filter's first prior, drawn on the host
+            state = self._first_prior(state, qpos, qvel, key, index)
         ctrl, new_state, info = self._cycle(state, qpos, qvel, goal, key, index)
         if np.isfinite(ctrl).all() and np.isfinite(info.forecast_mean).all():
             return ctrl, new_state, info

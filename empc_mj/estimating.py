@@ -5,7 +5,9 @@ Each cycle, given the measurement y_k (in the call's qpos/qvel slots, the free j
 
 1. forecast: the filter's last posterior over one period with the command that was applied,
    each member with its own parameters
-   (``ensemble_model.forecast``); on the first cycle, the prior ensemble drawn around y_k;
+   (``ensemble_model.forecast``); on the first cycle, the prior ensemble drawn around y_k,
+   which the host draws before the call (``first_prior``), so that the draw's QR factorisation
+   is not in every cycle's program;
 2. analyse: the ETKF update on y_k (``estimator.analyse``), giving the posterior and the NIS;
 3. control: the controller's own cycle from the posterior mean state, its forecast member e
    carrying parameter member e mod E_f (``forecast.make_forecast(parametric=True)``), so that
@@ -62,6 +64,49 @@ def initial_state(control_state, settings: EstimationSettings, members: int):
                            first.copy())
 
 
+def filter_keys(key):
+    """(k_init, k_walk) of a cycle's key. The controller keeps the cycle's key, so that with a
+    perfect estimate it draws what it draws without a filter; the filter's draws come from a
+    key folded off it."""
+    return jax.random.split(jax.random.fold_in(key, FILTER_STREAM))
+
+
+def first_prior(settings: EstimationSettings, members: int) -> Callable:
+    """``draw(state: EstimatingState, y (12,), key, index) -> state``, called on the host ahead
+    of a cycle (a controller's ``step``): before the first cycle (``state.started`` 0), the
+    filter's prior ensemble drawn around the measurement y (unobserved variables at rest) with
+    the first cycle's key, ``fold_in(key, index)``, in a jitted program of its own
+    (``draw.program``); a started state comes back as it is."""
+    params, m = settings.params, settings.observed
+
+    @jax.jit
+    def fresh(y, key, index):
+        k_init, _ = filter_keys(jax.random.fold_in(key, index))
+        return init(params, jnp.where(jnp.arange(12) < m, y, 0.0), k_init, members)
+
+    def draw(state, y, key, index):
+        if np.asarray(state.started) > 0:
+            return state
+        prior = fresh(jnp.asarray(y, state.members.dtype), key, np.uint32(index))
+        return state._replace(members=np.asarray(prior.members), theta=np.asarray(prior.theta))
+
+    draw.program = fresh
+    return draw
+
+
+def measured_state(vehicle: Vehicle) -> Callable:
+    """``y(qpos, qvel) -> (12,)``, jitted: the measured state as the cycle reads it from its
+    float32 inputs, for ``first_prior`` ahead of the first cycle."""
+    qa, va = vehicle.qpos_adr, vehicle.qvel_adr
+    dtype = jnp.result_type(float)
+
+    @jax.jit
+    def y(qpos, qvel):
+        return free_joint_to_state(qpos[qa:qa + 7], qvel[va:va + 6])
+
+    return lambda qpos, qvel: y(np.asarray(qpos, dtype), np.asarray(qvel, dtype))
+
+
 def filter_update(vehicle: Vehicle, settings: EstimationSettings, control_period: float,
                   max_dt: float, integrator: str, members: int) -> Callable:
     """``update(state, y, key) -> (posterior EnsembleState, nis, x_mean (12,), theta_mean (P,))``
@@ -74,15 +119,11 @@ def filter_update(vehicle: Vehicle, settings: EstimationSettings, control_period
     r = np.asarray(settings.obs_noise, float)                  # (m,)
 
     def update(state, y, key):
-        # The controller keeps the cycle's key, so that with a perfect estimate it draws what
-        # it draws without a filter; the filter's draws come from a key folded off it.
-        k_init, k_walk = jax.random.split(jax.random.fold_in(key, FILTER_STREAM))
-        # the first cycle's prior: around the measurement (unobserved variables at rest)
-        x0 = jnp.where(jnp.arange(12) < m, y, 0.0)
-        fresh = init(params, x0, k_init, members)
+        _, k_walk = filter_keys(key)
+        # on the first cycle the state holds the prior itself (``first_prior``)
         last = EnsembleState(state.members, state.theta)
         moved = forecast(last, state.applied, k_walk, step, params, control_period)
-        prior = jax.tree.map(lambda a, b: jnp.where(state.started > 0, a, b), moved, fresh)
+        prior = jax.tree.map(lambda a, b: jnp.where(state.started > 0, a, b), moved, last)
         post, nis = analyse(prior, y[:m], r, settings.observe, inflation=settings.inflation,
                             method=settings.analysis)
         x_mean, theta_mean = ensemble_mean(post)                              # (12,), (P,)
@@ -127,15 +168,21 @@ def host_filter(vehicle: Vehicle, settings: EstimationSettings, control_period: 
                 max_dt: float, integrator: str, members: int) -> Callable:
     """The filter alone, one jitted call a cycle, for a controller that plans on the host
     (NMPC): ``call(state: EstimatingState, y (12,), key, index) -> (state, Estimate)``, the
-    returned state's ``applied`` left for the caller to set once it has its command."""
+    returned state's ``applied`` left for the caller to set once it has its command; before
+    the first cycle the prior is drawn first (``first_prior``), in a second small program."""
     update = filter_update(vehicle, settings, control_period, max_dt, integrator, members)
+    draw = first_prior(settings, members)
 
     @jax.jit
-    def call(state, y, key, index):
+    def analysed(state, y, key, index):
         post, nis, x_mean, theta_mean = update(state, y, jax.random.fold_in(key, index))
         _, theta_std = parameter_stats(post)
         return (EstimatingState(state.control, post.members, post.theta,
                                 jnp.ones((), state.started.dtype), state.applied),
                 Estimate(x_mean, theta_mean, theta_std, nis))
 
+    def call(state, y, key, index):
+        return analysed(draw(state, y, key, index), y, key, index)
+
+    call.programs = (draw.program, analysed)      # jitted, one compilation each
     return call

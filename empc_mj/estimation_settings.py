@@ -184,7 +184,8 @@ class EstimatorParams:
 # estimator_options beside EstimatorParams' own fields
 FILTER_OPTIONS = ("ensemble", "inflation", "plan_with", "analysis")
 PLAN_WITH = ("mean", "members")   # the parameters the controller's forecast members carry
-ANALYSES = ("svd", "gram")        # ``estimator.analyse``'s method: the same posterior
+ANALYSES = ("svd", "gram", "cholesky")   # ``estimator.analyse``'s method: the same posterior
+                                         # mean and covariance
 
 
 @dataclass(frozen=True)
@@ -199,9 +200,10 @@ class EstimationSettings:
     inflation: float = 1.0              # multiplies the prior anomalies before each analysis
     plan_with: str = "mean"             # the controller's members all carry the posterior mean
                                         # parameters, or "members": member e the filter's e
-    analysis: str = "svd"               # the ETKF's algebra: the thin SVD of the (E, m)
-                                        # anomalies, or the (m, m) Gram eigensolve (on a GPU
-                                        # the SVD of a tall matrix is the slow one)
+    analysis: str = "svd"               # the square-root filter's algebra: the thin SVD of
+                                        # the (E, m) anomalies, the (m, m) Gram eigensolve, or
+                                        # an unrolled Cholesky factor (no solver call: on a GPU
+                                        # the one that stays in the cycle's graph)
 
     @property
     def on(self) -> bool:

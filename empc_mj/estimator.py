@@ -1,4 +1,5 @@
-"""The estimator's analysis: an ensemble transform Kalman filter (ETKF) in square-root form.
+"""The estimator's analysis: an ensemble transform Kalman filter (ETKF) in square-root form
+(or, with ``method="cholesky"``, the ensemble square-root filter in Andrews' form).
 
 The sibling of ``update.empc_update``: the same whitened anomalies and SVD (or Gram) algebra of
 the paper's section "Ensemble Model Predictive Control" ("Square-root Forms", Eq. "ensvd"), here
@@ -19,6 +20,7 @@ from .ensemble_model import (EnsembleState, forecast, init, make_member_step,  #
 from .estimation_settings import (NOMINAL, OBSERVE, PARAMETERS, PHYSICAL,  # noqa: F401
                                   EstimatorParams)
 from .errors import UserError
+from .linalg import cholesky, solve_lower, solve_upper
 from .state import ANGLE_MASK, wrap_angle
 
 
@@ -90,10 +92,22 @@ def analyse(state: EnsembleState, measurement, obs_noise_std, observe: str = "st
     W^T S^T; its factor ((1 + lambda)^{-1/2} - 1) / lambda = -1 / (sqrt(1 + lambda)
     (1 + sqrt(1 + lambda))) is finite at lambda = 0 (no small singular value is divided by).
 
+    ``method="cholesky"`` is the ensemble square-root filter in Andrews' (1968) form, with the
+    lower Cholesky factor I + S^T S = L L^T (m, m), unrolled (``linalg``) so that no solver is
+    called:
+
+        z_bar+ = z_bar + A^T S L^{-T} L^{-1} d,      A+ = A - S (L + I)^{-T} L^{-1} S^T A.
+
+    Its transform T = I - S (L + I)^{-T} L^{-1} S^T has T^T T = (I + S S^T)^{-1}, the same
+    posterior covariance, and 1^T T = 1^T (S^T 1 = 0), the same mean; it is not symmetric, so
+    the members come out rotated against the symmetric transform's (the same ensemble up to an
+    orthogonal Omega with Omega 1 = 1). Each pivot of I + S^T S is at least 1, its smallest
+    eigenvalue, and is held there against round-off.
+
     The normalised innovation squared of the ensemble mean,
 
         NIS = (y - H z_bar)^T (H P H^T + R)^{-1} (y - H z_bar) = d^T (S^T S + I)^{-1} d
-            = sum_i (w_i^T d)^2 / (sigma_i^2 + 1) + |(I - W W^T) d|^2,
+            = sum_i (w_i^T d)^2 / (sigma_i^2 + 1) + |(I - W W^T) d|^2 = |L^{-1} d|^2,
 
     is chi^2 with m degrees of freedom when the forecast's spread is right (``nis_band``).
 
@@ -113,7 +127,7 @@ def analyse(state: EnsembleState, measurement, obs_noise_std, observe: str = "st
       observe: "state" or "pose".
       key: PRNG key for the random rotation, or None.
       inflation: multiplies the prior anomalies (>= 1 counters an overconfident forecast).
-      method: "svd" or "gram".
+      method: "svd", "gram" or "cholesky".
 
     Returns:
       (posterior ``EnsembleState``, NIS scalar).
@@ -146,6 +160,15 @@ def analyse(state: EnsembleState, measurement, obs_noise_std, observe: str = "st
         root = jnp.sqrt(1.0 + lam)
         A_post = A - SW @ ((1.0 / (root * (1.0 + root)))[:, None] * (SW.T @ A))
         nis = jnp.sum(wd ** 2 / (1.0 + lam))
+    elif method == "cholesky":
+        L, rl = cholesky(jnp.eye(m, dtype=A.dtype) + S.T @ S, pivot_floor=1.0)
+        w = solve_lower(L, rl, d)                                     # m scalars, L^{-1} d
+        gain = jnp.stack(solve_upper(L, rl, w))                       # (m,) (I + S^T S)^{-1} d
+        z_post = z_bar + (S @ gain) @ A
+        shifted = [1.0 / (L[j][j] + 1.0) for j in range(m)]           # (L + I)'s diagonal
+        Y = jnp.stack(solve_upper(L, shifted, solve_lower(L, rl, S.T @ A)))       # (m, n)
+        A_post = A - S @ Y
+        nis = sum(wi ** 2 for wi in w)
     else:
         raise ValueError(f"unknown method {method!r}")
 

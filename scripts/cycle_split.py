@@ -3,7 +3,7 @@ cycle, the input's transfer, the compiled cycle itself and the device's share of
 
     python scripts/cycle_split.py [--ensemble 1024] [--integrator rk6] [--forecast-dt 1.0]
         [--update-method gram] [--repeats 400] [--transfers auto] [--hlo FILE]
-        [--estimate wrench ...] [--analysis svd|gram] [--filter-members N]
+        [--estimate wrench ...] [--analysis svd|gram|cholesky] [--filter-members N]
 
 Times, in turn within each repeat (medians, microseconds):
 
@@ -85,7 +85,7 @@ def main(argv=None) -> int:
     p.add_argument("--transfers", choices=runtime.TRANSFER_KINDS, default="auto",
                    help="the call's input and result through pinned host memory (auto: on a GPU)")
     p.add_argument("--hlo", metavar="FILE", help="write the compiled cycle's optimised HLO here")
-    p.add_argument("--analysis", choices=["svd", "gram"], default=None,
+    p.add_argument("--analysis", choices=["svd", "gram", "cholesky"], default=None,
                    help="the filter's analysis (default: --update-method's)")
     p.add_argument("--estimate", nargs="*", metavar="NAME",
                    help="with the ensemble filter in the cycle (estimator enkf, E members, "
@@ -107,9 +107,11 @@ def main(argv=None) -> int:
                                         analysis=a.analysis or a.update_method,
                                         ensemble=a.filter_members)
     ctl = EMPC(vehicle, spec, params, options, estimation)
-    state, key = ctl.init(), jax.random.key(0)
+    key = jax.random.key(0)
     qpos, qvel = state_to_free_joint(np.r_[0, 0, 1, 0.1, -0.1, 0.3, np.zeros(6)])
     goal = np.r_[1.0, 1.0, 1.0, np.zeros(9)]
+    # the state after one cycle: every later cycle's (a filter's first prior is drawn before)
+    state = ctl.step(ctl.init(), qpos, qvel, goal, key)[1]
     fn, u, finish = ctl._cycle.prepare(state, qpos, qvel, goal, key)
     result = fn(u)
     jax.block_until_ready(result)

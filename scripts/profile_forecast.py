@@ -1,10 +1,12 @@
 """Where one forecast's time goes: a JAX profiler trace of the compiled forecast, summarised.
 
     python scripts/profile_forecast.py [--ensemble 1024] [--dynamics lean|forward]
-        [--forecast-dt 0.125] [--cycle [--update-method gram]] [--top 25] [--out PREFIX]
+        [--forecast-dt 0.125] [--cycle [--update-method gram] [--estimate NAME ...
+        [--analysis svd|gram] [--filter-members N]]] [--top 25] [--out PREFIX]
 
 With --cycle the whole EMPC cycle is traced (sampling, forecast, update, median, the host
-round trip) instead of the forecast alone.
+round trip) instead of the forecast alone; with --estimate, the cycle with the ensemble filter
+in it (``estimator="enkf"``, obs_noise 1e-3, estimating those parameters).
 Prints the median wall time of the forecast, the number of device operations per call (XLA
 thunks on the CPU, kernels and library calls on a GPU) and the most expensive ones with the
 stage of MJX's pipeline they come from. With --out, writes PREFIX.txt (the summary) and
@@ -28,6 +30,7 @@ import jax
 import numpy as np
 
 from empc_mj.controller import EMPC, EMPCParams
+from empc_mj.estimation_settings import EstimationSettings, EstimatorParams
 from empc_mj.forecast import ForecastSpec, make_forecast
 from empc_mj.integrate import TABLEAUS
 from empc_mj import runtime
@@ -48,6 +51,12 @@ def main(argv=None) -> int:
     p.add_argument("--integrator", choices=list(TABLEAUS), default="rk4")
     p.add_argument("--cycle", action="store_true", help="trace the whole EMPC cycle")
     p.add_argument("--update-method", choices=["svd", "gram"], default="svd")
+    p.add_argument("--estimate", nargs="*", metavar="NAME",
+                   help="with --cycle: the filter in the cycle, estimating these parameters")
+    p.add_argument("--analysis", choices=["svd", "gram", "cholesky"], default=None,
+                   help="the filter's analysis (default: --update-method's)")
+    p.add_argument("--filter-members", type=int, default=None,
+                   help="the filter's ensemble with --estimate (default: E)")
     p.add_argument("--transfers", choices=runtime.TRANSFER_KINDS, default="auto",
                    help="the cycle's result transfer (RuntimeOptions.host_transfers)")
     p.add_argument("--calls", type=int, default=5, help="calls traced")
@@ -64,9 +73,14 @@ def main(argv=None) -> int:
         (a.ensemble, vehicle.nu)), jax.numpy.result_type(float))
     run = lambda: fc(qpos, qvel, U).block_until_ready()   # noqa: E731
     if a.cycle:
+        estimation = None if a.estimate is None else EstimationSettings(
+            kind="enkf", obs_noise=(1e-3,) * 12,
+            params=EstimatorParams(estimate=tuple(a.estimate)),
+            analysis=a.analysis or a.update_method, ensemble=a.filter_members)
         ctl = EMPC(vehicle, spec, EMPCParams(ensemble=a.ensemble, update_method=a.update_method),
-                   runtime.RuntimeOptions(host_transfers=a.transfers))
-        state, key, goal = ctl.init(), jax.random.key(0), np.r_[1.0, 1.0, 1.0, np.zeros(9)]
+                   runtime.RuntimeOptions(host_transfers=a.transfers), estimation)
+        key, goal = jax.random.key(0), np.r_[1.0, 1.0, 1.0, np.zeros(9)]
+        state = ctl.step(ctl.init(), qpos, qvel, goal, key)[1]     # a later cycle's state
         run = lambda: jax.block_until_ready(ctl.step(state, qpos, qvel, goal, key))  # noqa: E731
     with single_threaded_blas():
         for _ in range(3):
@@ -82,7 +96,11 @@ def main(argv=None) -> int:
             with jax.profiler.TraceAnnotation(CALL):
                 run()
         jax.profiler.stop_trace()
-    hlo = "" if a.cycle else fc.lower(qpos, qvel, U).compile().as_text()
+    if a.cycle:
+        fn, u, _ = ctl._cycle.prepare(state, qpos, qvel, goal, key)
+        hlo = getattr(fn, "program", fn).lower(u).compile().as_text()
+    else:
+        hlo = fc.lower(qpos, qvel, U).compile().as_text()
     stage = {}
     for line in hlo.splitlines():
         m = re.match(r"\s*%?(\S+) = \S+ .*?op_name=\"([^\"]+)\"", line)
@@ -99,6 +117,9 @@ def main(argv=None) -> int:
     for name, us in total.items():
         by_stage[stage.get(name.split(":")[0], "other")] += us
     what = f"EMPC cycle (update {a.update_method})" if a.cycle else "forecast"
+    if a.cycle and a.estimate is not None:
+        what += (f" with the filter ({ctl.filter_members} members, {estimation.analysis} "
+                 f"analysis, estimating {', '.join(a.estimate) or 'nothing'})")
     lines = [f"device: {jax.devices()[0].device_kind}; {what}; E = {a.ensemble}, "
              f"dynamics {a.dynamics}, "
              f"dt {spec.dt} s ({spec.steps} {spec.integrator} steps)",

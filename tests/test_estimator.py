@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from empc_mj.errors import UserError
+from empc_mj.estimation_settings import ANALYSES
 from empc_mj.estimator import (NOMINAL, EnsembleState, EstimatorParams, analyse, ensemble_mean,
                                forecast, init, make_member_step, mean_and_anomalies, nis_band,
                                parameter_stats, physical, random_walk)
@@ -65,13 +66,14 @@ def as_state(Z):
 _analyse = jax.jit(analyse, static_argnames=("observe", "method"))
 
 
-@pytest.mark.parametrize("method", ["svd", "gram"])
+@pytest.mark.parametrize("method", ANALYSES)
 @pytest.mark.parametrize("observe, m", [("state", 12), ("pose", 6)])
 def test_analysis_equals_the_kalman_filter(x64, method, observe, m):
     """ETKF mean, covariance and NIS == the dense Kalman filter's, and the posterior anomalies
-    have zero mean. Float64 through an SVD / eigensolve of condition <~ 1e3: round-off ~1e-13,
-    so 1e-9 relative is ample and still far below any algebraic slip (O(1))."""
-    rng = np.random.default_rng(10 + m + (method == "gram"))
+    have zero mean. Float64 through an SVD / eigensolve / Cholesky factor of condition <~ 1e3:
+    round-off ~1e-13, so 1e-9 relative is ample and still far below any algebraic slip
+    (O(1))."""
+    rng = np.random.default_rng(10 + m + ANALYSES.index(method))
     mean, cov = linear_problem(rng)
     r = np.geomspace(0.01, 0.1, m)[rng.permutation(m)]
     y = mean[:m] + rng.normal(size=m) * np.sqrt(np.diag(cov)[:m] + r ** 2)
@@ -91,6 +93,40 @@ def test_analysis_equals_the_kalman_filter(x64, method, observe, m):
     # the anomalies about the posterior mean sum to zero: z_bar+ is the members' own mean
     np.testing.assert_allclose(z_post.mean(axis=0), ref_mean, atol=1e-12)
     assert np.linalg.norm(ref_cov) < 0.9 * np.linalg.norm(cov)       # the update did act
+
+
+@pytest.mark.parametrize("method", ANALYSES)
+def test_analysis_in_float32_is_the_kalman_filter_to_round_off(method):
+    """In the filter's float32, at its magnitudes (a prior spread of 0.05 seen through 1e-3 of
+    noise, so I + S^T S reaches ~2.5e3 and the update shrinks the observed spread fifty-fold),
+    every analysis gives the float64 Kalman filter's mean step, covariance and NIS to 2e-5
+    relative: some 300 float32 epsilons, where the three methods measure 1e-7 to 3e-6 over
+    these seeds and an algebraic slip is O(1)."""
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        mean, cov = linear_problem(rng)
+        r = np.full(12, 1e-3)
+        y = mean[:12] + rng.normal(size=12) * np.sqrt(np.diag(cov)[:12] + r ** 2)
+        Z = exact_ensemble(rng, mean, cov, 100)
+        post, nis = _analyse(as_state(Z.astype(np.float32)), jnp.asarray(y, jnp.float32),
+                             jnp.asarray(r, jnp.float32), method=method)
+        ref_mean, ref_cov, ref_nis = kalman(mean, cov, y, r, 12)
+        got_mean, A = (np.asarray(a, float) for a in mean_and_anomalies(post))
+        assert np.linalg.norm(got_mean - ref_mean) <= 2e-5 * np.linalg.norm(ref_mean - mean)
+        assert np.linalg.norm(A.T @ A - ref_cov) <= 2e-5 * np.linalg.norm(ref_cov)
+        assert float(nis) == pytest.approx(ref_nis, rel=2e-5)
+
+
+def test_the_cholesky_analysis_calls_no_solver():
+    """``method="cholesky"`` lowers to element-wise operations and products only: no library
+    call (a custom call: LAPACK here, cuSOLVER on a GPU), where the SVD and the Gram
+    eigensolve each make one; on a GPU a library call leaves the cycle's graph."""
+    state = as_state(np.random.default_rng(0).normal(size=(64, 18)).astype(np.float32))
+    args = (state, jnp.zeros(12), jnp.full(12, 0.1))
+    text = {method: jax.jit(lambda s, y, r, method=method: analyse(s, y, r, method=method))
+            .lower(*args).as_text() for method in ANALYSES}
+    assert "custom_call" not in text["cholesky"]
+    assert "custom_call" in text["svd"] and "custom_call" in text["gram"]
 
 
 def test_inflation_is_the_kalman_filter_on_the_inflated_prior(x64):
@@ -389,6 +425,23 @@ def test_forecast_and_analysis_trace_as_one_program(vehicle, step):
     assert out[0].members.shape == (E, 12) and out[0].theta.shape == (E, 7) and out[1].shape == ()
 
 
+def test_the_filters_cycle_has_no_library_call_with_the_cholesky_analysis(vehicle):
+    """The filter's part of every cycle (``estimating.filter_update``: forecast, analysis,
+    mean), lowered: with the Cholesky analysis no custom call at all, so that on a GPU it stays
+    in the cycle's graph. The first prior's QR factorisation is drawn on the host before the
+    first cycle (``estimating.first_prior``), not in this program; traced, not compiled."""
+    from empc_mj.estimating import EstimatingState, filter_update
+    from empc_mj.estimation_settings import EstimationSettings
+    settings = EstimationSettings(kind="enkf", obs_noise=(1e-3,) * 12, analysis="cholesky",
+                                  params=EstimatorParams(estimate=("wrench", "mass")))
+    update = filter_update(vehicle, settings, PERIOD, 0.125, "rk4", E)
+    f32 = np.float32
+    state = EstimatingState(None, np.zeros((E, 12), f32), np.zeros((E, 7), f32), f32(1),
+                            np.asarray(vehicle.trim, f32))
+    text = jax.jit(update).lower(state, np.zeros(12, f32), jax.random.key(0)).as_text()
+    assert "custom_call" not in text
+
+
 # The twin's truths (PHYSICAL's columns): a plant 10 % heavier than the model (body mass and
 # inertia), or an external wrench (a world force and a body yaw torque); the collective that
 # makes each hover on average; the estimate's tolerances (scale; force N, torque N m).
@@ -491,7 +544,7 @@ def test_the_filter_forecasts_with_the_command_flown_not_the_next_plan(vehicle, 
         np.testing.assert_array_equal(got, want)
 
 
-@pytest.mark.parametrize("analysis", ["svd", "gram"])
+@pytest.mark.parametrize("analysis", ANALYSES)
 def test_the_cycle_analyses_with_the_configured_method(vehicle, monkeypatch, analysis):
     """``estimator_options.analysis`` reaches the cycle's ETKF (``estimator.analyse``'s
     ``method``); eager, on a fake controller and an identity forecast (nothing compiles)."""

@@ -133,7 +133,8 @@ def test_the_filter_feeds_nmpc_and_the_payload_climb_settles():
     assert settle is not None and settle <= 20.0 and err[1][-1] <= 5e-3, (settle, err[1][-1])
     # one jitted filter per configuration: another run (a seed of compare) compiles nothing new
     a, b = (build_controller(runs[1].config, runs[1].vehicle) for _ in range(2))
-    assert a._filter is b._filter and a._filter._cache_size() == 1
+    assert a._filter is b._filter
+    assert [program._cache_size() for program in a._filter.programs] == [1, 1]
 
 
 @pytest.fixture(scope="module")
