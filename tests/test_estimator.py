@@ -283,6 +283,31 @@ def test_prior_and_random_walk_have_the_stated_spreads():
     assert np.all(np.abs(Z.mean(axis=0) - nominal) <= 5 * want / np.sqrt(4096))
 
 
+def test_the_first_prior_is_drawn_around_the_measurement_with_the_cycles_key():
+    """``estimating.first_prior``, the host's draw before the first cycle: ``init`` around the
+    measured pose (velocities and rates, unobserved, at rest) with the key the cycle would fold,
+    bit for bit, its members' mean the measurement to float32 round-off (the draws have exact
+    moments); a started state comes back as it is."""
+    from empc_mj.controller_base import ControllerState
+    from empc_mj.estimating import FILTER_STREAM, first_prior, initial_state
+    from empc_mj.estimation_settings import EstimationSettings
+    settings = EstimationSettings(kind="enkf", observe="pose", obs_noise=(1e-3,) * 6,
+                                  params=EstimatorParams(estimate=("wrench",)))
+    draw = first_prior(settings, 64)
+    y = np.linspace(0.1, 1.2, 12).astype(np.float32)
+    state = initial_state(ControllerState(np.ones(4, np.float32), np.float32(0.01)), settings, 64)
+    key = jax.random.key(7)
+    drawn = draw(state, y, key, 5)
+    k_init, _ = jax.random.split(jax.random.fold_in(jax.random.fold_in(key, 5), FILTER_STREAM))
+    x0 = np.where(np.arange(12) < 6, y, 0.0)
+    want = jax.jit(init, static_argnums=(0, 3))(settings.params, jnp.asarray(x0), k_init, 64)
+    np.testing.assert_array_equal(drawn.members, want.members)
+    np.testing.assert_array_equal(drawn.theta, want.theta)
+    np.testing.assert_allclose(drawn.members.mean(axis=0), x0, atol=1e-6)
+    started = drawn._replace(started=np.ones((), np.float32))
+    assert draw(started, y + 1.0, key, 6) is started
+
+
 @pytest.fixture(scope="module")
 def step(vehicle):
     """The estimator's one-period step (RK4, 2 x 0.125 s), compiled once for E members."""
