@@ -2,7 +2,7 @@
 
     python scripts/profile_forecast.py [--ensemble 1024] [--dynamics lean|forward]
         [--forecast-dt 0.125] [--cycle [--update-method gram] [--estimate NAME ...
-        [--analysis svd|gram] [--filter-members N]]] [--top 25] [--out PREFIX]
+        [--analysis svd|gram|cholesky] [--filter-members N]]] [--top 25] [--out PREFIX]
 
 With --cycle the whole EMPC cycle is traced (sampling, forecast, update, median, the host
 round trip) instead of the forecast alone; with --estimate, the cycle with the ensemble filter
