@@ -16,6 +16,9 @@ Cases (the paper's quadrotor unless said; errors are of the true state):
   within 1 mm of ``estimator="none"``'s.
 * ``waypoints-noisy``: Experiment 2 on the ``px4`` sensor (no goal of the issue's: the world
   table's row). Shown: waypoints reached, cross-track RMS.
+* ``hover-wind-fast``: ``hover-wind`` at 40 Hz, tuned (``HOVER_WIND_FAST``): the sensor measures
+  every 0.025 s period, over a 1 s horizon of 10 knots, the goal every period, the tighter rho
+  and a force walk matched to the gusts. The same goal.
 * ``hexa-rotor-out-short``: the same failure at a 0.05 s period (a 0.5 s horizon), the yaw and
   its rate left free (rho 1e3), the filter estimating the rotors' efficiencies.
 * ``circle-weak-rotor``: the circle with rotor 0 at 85 % of its thrust, flown with the wrench
@@ -44,10 +47,16 @@ ENKF = {"estimator": "enkf", "obs_noise": 1e-3}
 # random walks (wrench), is what a consistent filter of it assumes.
 CONSISTENT = {"state_rate": [0.0, 0.0, 1e-3, 1e-3], "force_rate": 0.01, "torque_rate": 0.001}
 WHITE_PX4 = {"position": 0.02, "attitude": 0.01, "velocity": 0.05, "rate": 0.015}
+# hover-wind's best settings: a faster sensor lowers the filter's floor (position_floor.py).
+HOVER_WIND_FAST = {
+    "sensor_noise": "px4", "control_period": 0.025, "forecast_max_dt": 0.025,
+    "horizon_steps": 40, "control_knots": 10, "objective": "trajectory", "sigma0": 0.05,
+    "rho": [3e-4] * 3 + [3e-3] * 9, "estimator_options": {"force_rate": 0.3}}
 CASES = {
     "climb-payload": ("climb-payload", {}),
     "waypoints-mass": ("waypoints", {"plant_scale": {"mass": 1.1, "thrust": 0.95}}),
     "hover-wind": ("hover-wind", {"sensor_noise": "px4"}),
+    "hover-wind-fast": ("hover-wind", HOVER_WIND_FAST),
     "hexa-rotor-out": ("hexa-rotor-out", {}),
     "twin-noise": ("climb", {"sensor_noise": WHITE_PX4}),   # + CONSISTENT
     "twin-exact": ("climb", {}),
@@ -71,7 +80,7 @@ def goal(case: str, m: dict, result, reference) -> tuple[str, bool]:
                 s is not None and s <= 20 and m["final_pos_err_m"] <= 5e-3)
     if case == "waypoints-mass":
         return f"{m['waypoints_reached']} waypoints", m["waypoints_reached"] >= 5
-    if case == "hover-wind":
+    if case.startswith("hover-wind"):
         return f"RMS {m['rms_pos_err_m']:.3g} m", m["rms_pos_err_m"] <= 0.02
     if case.startswith("hexa-rotor-out"):
         after = t >= 30.0
