@@ -10,8 +10,8 @@ state is position, velocity and the gusts' acceleration a, a first-order Gauss-M
     p' = v,   v' = a,   a' = -a / tau + sqrt(2 / tau) sigma_a w,
     sigma_a = (dF/dw) sigma_w / m,   tau = L / |V|,
 
-dF/dw the slope of the model's ``empc_mj_drag`` at the mean wind (k + 2 c |V| along it,
-k + c |V| across), measured every control period with the sensor's position and velocity
+dF/dw the slope of the model's ``empc_mj_drag`` at the mean wind (k_i + 2 c_i |V_i| per axis,
+its quadratic term being element-wise), measured every control period with the sensor's position and velocity
 noise. Everything else is assumed known: the commands, the vehicle, the mean drag. It is a
 floor: a controller cannot hold the vehicle closer to its goal, RMS, than this filter knows
 where the vehicle is. Prints the posterior std per axis and in 3-D (the root sum of squares).
@@ -68,10 +68,9 @@ def main() -> None:
     speed = float(np.linalg.norm(mean))
     sigma_w = float(config.wind["turbulence"])
     tau = config.wind["length_scale"] / max(speed, MIN_ADVECTION_SPEED)
-    # The drag's slope per world axis at hover, the body level: along the mean wind the
-    # quadratic term's derivative is 2 c |V|, across it c |V|.
-    along = np.abs(mean) / speed if speed > 0 else np.zeros(3)
-    slope = k + c * speed * (1.0 + along)
+    # The drag's slope per axis at a level hover, yaw zero (body axes = world axes): the
+    # quadratic term is element-wise, c_i |v_i| v_i, so its derivative is 2 c_i |V_i|.
+    slope = k + 2.0 * c * np.abs(mean)
     sigma_a = slope * sigma_w / mass
     noise = SensorNoise.parse(args.sensor)
     sigma_p, sigma_v = noise.sigma[0], noise.sigma[6]

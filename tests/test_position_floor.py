@@ -66,5 +66,6 @@ def test_the_script_prints_hover_winds_table(floor, capsys, monkeypatch):
     monkeypatch.setattr("sys.argv", ["position_floor.py", "--periods", "0.125"])
     floor.main()
     out = capsys.readouterr().out
-    assert "force std [0.34, 0.295, 0.325] N" in out      # the drag's slope x the 0.5 m/s gusts
-    assert "| 0.125 | 8 | 0.98 / 0.98 / 0.98 | 1.70 |" in out
+    # The drag's slope k_i + 2 c_i |V_i| (0.5 0.5 0.2, 0.03 0.03 0.15; 3 m/s along x) x 0.5 m/s.
+    assert "force std [0.34, 0.25, 0.1] N" in out
+    assert "| 0.125 | 8 | 0.98 / 0.98 / 0.95 | 1.68 |" in out
