@@ -11,10 +11,11 @@ state is position, velocity and the gusts' acceleration a, a first-order Gauss-M
     sigma_a = (dF/dw) sigma_w / m,   tau = L / |V|,
 
 dF/dw the slope of the model's ``empc_mj_drag`` at the mean wind (k_i + 2 c_i |V_i| per axis,
-its quadratic term being element-wise), measured every control period with the sensor's position and velocity
-noise. Everything else is assumed known: the commands, the vehicle, the mean drag. It is a
-floor: a controller cannot hold the vehicle closer to its goal, RMS, than this filter knows
-where the vehicle is. Prints the posterior std per axis and in 3-D (the root sum of squares).
+its quadratic term being element-wise), measured every control period with the sensor's position
+and velocity noise. Everything else is assumed known: the commands, the vehicle, the mean drag.
+It is a floor: a controller cannot hold the vehicle closer to its goal, RMS, than this filter
+knows where the vehicle is. Prints the posterior std per axis and in 3-D (the root sum of
+squares).
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ def transition(t: float, tau: float) -> np.ndarray:
                      [0.0, 0.0, e]])
 
 
-def reference_std(period, sigma_a, tau, sigma_p, sigma_v, nodes=2001, cycles=4000):
+def reference_std(period, sigma_a, tau, sigma_p, sigma_v, nodes=2001, cycles=1000):
     """The posterior position std from the Kalman recursion, Q by the trapezoid rule."""
     s = np.linspace(0.0, period, nodes)
     g = np.stack([transition(x, tau)[:, 2] for x in s])           # (nodes, 3): the noise's column
@@ -47,10 +47,10 @@ def reference_std(period, sigma_a, tau, sigma_p, sigma_v, nodes=2001, cycles=400
 @pytest.mark.parametrize("period", [0.25, 0.125, 0.025])
 def test_the_floor_is_the_kalman_filters_fixed_point(floor, period):
     # hover-wind's x axis: 0.34 N on 2 kg, a 3.3 s correlation, the px4 sensor's 2 cm, 5 cm/s.
-    # Both sides in float64: the trapezoid's error is ~(T / nodes)^2 of Q's curvature, far
-    # under 1e-6 relative, and the recursion contracts ~10x per 50 cycles.
+    # Both sides in float64. The trapezoid's error falls as nodes^-2 (the std moves 1e-8 at
+    # 201 nodes, 1e-10 at 2001), and the recursion is at its fixed point well before 1000 cycles.
     args = (period, 0.17, 10.0 / 3.0, 0.02, 0.05)
-    assert floor.posterior_std(*args) == pytest.approx(reference_std(*args), rel=1e-6)
+    assert floor.posterior_std(*args) == pytest.approx(reference_std(*args), rel=1e-8)
 
 
 def test_the_floor_falls_with_the_sensor_rate_and_rises_to_one_measurement(floor):
