@@ -17,8 +17,8 @@ Cases (the paper's quadrotor unless said; errors are of the true state):
 * ``waypoints-noisy``: Experiment 2 on the ``px4`` sensor (no goal of the issue's: the world
   table's row). Shown: waypoints reached, cross-track RMS.
 * ``hover-wind-fast``: ``hover-wind`` at 40 Hz, tuned (``HOVER_WIND_FAST``): the sensor measures
-  every 0.025 s period, over a 1 s horizon of 10 knots, the goal every period, the tighter rho
-  and a force walk matched to the gusts. The same goal.
+  every 0.025 s period, over a 1 s horizon of 10 knots, the goal every period from 0.1 s on,
+  the tighter rho and a force walk matched to the gusts. The same goal.
 * ``hexa-rotor-out-short``: the same failure at a 0.05 s period (a 0.5 s horizon), the yaw and
   its rate left free (rho 1e3), the filter estimating the rotors' efficiencies.
 * ``circle-weak-rotor``: the circle with rotor 0 at 85 % of its thrust, flown with the wrench
@@ -48,10 +48,13 @@ ENKF = {"estimator": "enkf", "obs_noise": 1e-3}
 CONSISTENT = {"state_rate": [0.0, 0.0, 1e-3, 1e-3], "force_rate": 0.01, "torque_rate": 0.001}
 WHITE_PX4 = {"position": 0.02, "attitude": 0.01, "velocity": 0.05, "rate": 0.015}
 # hover-wind's best settings: a faster sensor lowers the filter's floor (position_floor.py).
+# The goal from 0.1 s ahead on: the vehicle must tilt before it can move, so an estimate's jump
+# cannot be corrected sooner, and goals it cannot reach only add noise to the update.
 HOVER_WIND_FAST = {
     "sensor_noise": "px4", "control_period": 0.025, "forecast_max_dt": 0.025,
     "horizon_steps": 40, "control_knots": 10, "objective": "trajectory", "sigma0": 0.05,
-    "rho": [3e-4] * 3 + [3e-3] * 9, "estimator_options": {"force_rate": 0.3}}
+    "objective_indicators": [0] * 4 + [1] * 36, "rho": [3e-4] * 3 + [3e-3] * 9,
+    "estimator_options": {"force_rate": 0.5, "force_std": 0.5}}
 CASES = {
     "climb-payload": ("climb-payload", {}),
     "waypoints-mass": ("waypoints", {"plant_scale": {"mass": 1.1, "thrust": 0.95}}),
