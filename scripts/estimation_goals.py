@@ -18,7 +18,7 @@ Cases (the paper's quadrotor unless said; errors are of the true state):
   table's row). Shown: waypoints reached, cross-track RMS.
 * ``hover-wind-fast``: ``hover-wind`` at 40 Hz, tuned (``HOVER_WIND_FAST``): the sensor measures
   every 0.025 s period, over a 1 s horizon of 10 knots, the goal every period from 0.1 s on,
-  the tighter rho and a force walk matched to the gusts. The same goal.
+  the tighter rho and a force walk of 0.5 N/sqrt(s) from a 0.5 N prior. The same goal.
 * ``hexa-rotor-out-short``: the same failure at a 0.05 s period (a 0.5 s horizon), the yaw and
   its rate left free (rho 1e3), the filter estimating the rotors' efficiencies.
 * ``circle-weak-rotor``: the circle with rotor 0 at 85 % of its thrust, flown with the wrench
