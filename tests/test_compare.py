@@ -1,4 +1,6 @@
 """``empc-mj compare`` on a tiny grid: climb, EMPC vs predictive sampling, 2 seeds, 15 s, E = 64.
+Predictive sampling flies at its default noise scale (20), given explicitly: the same compiled
+cycle as test_baselines.py's closed-loop climb, which a worker that ran it loads, not compiles.
 
 The outputs exist, and every number of the table equals the one recomputed here from the
 per-run trajectory.npz (settle time, overshoot, final error via empc_mj.metrics on the run's
@@ -21,7 +23,7 @@ from empc_mj.metrics import compute_metrics, settle_time
 from empc_mj.model import analyse
 
 ARGS = ["--scenarios", "climb", "--controllers", "empc,ps", "--seeds", "2", "--duration", "15",
-        "--ensemble", "64", "--option", "ps.noise_scale=30", "-q"]
+        "--ensemble", "64", "--option", "ps.noise_scale=20", "-q"]
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +46,7 @@ def test_outputs_exist(compare_dir):
             assert cfg["record"] is False and cfg["figures"] is False
     res = json.loads((compare_dir / "results.json").read_text())
     assert len(res["runs"]) == 4 and set(res["summary"]["climb"]) == {"empc", "ps"}
-    assert res["summary"]["climb"]["ps"]["options"] == {"noise_scale": 30}
+    assert res["summary"]["climb"]["ps"]["options"] == {"noise_scale": 20}
 
 
 def _recompute(run_dir):

@@ -57,14 +57,17 @@ def rel_to_correction(U_post, U_ref, U):
     return np.linalg.norm(U_post - U_ref) / np.linalg.norm(U_ref - U)
 
 
+# The Gram path's unrolled 12 x 12 Cholesky takes ~4 s to compile per shape: its E = 10 would
+# add nothing that E = 3 (fewer members than variables) and E = 100 (more) do not cover.
 @pytest.mark.parametrize("O", [12])
-@pytest.mark.parametrize("E", [3, 10, 100])
+@pytest.mark.parametrize("method, E", [("svd", 3), ("svd", 10), ("svd", 100), ("gram", 3),
+                                       ("gram", 100)])
 @pytest.mark.parametrize("perturb", [False, True])
-@pytest.mark.parametrize("method", ["svd", "gram"])
 def test_matches_explicit_covariance_form(E, O, perturb, method):
-    """Square-root (SVD) form, and its Gram-eigendecomposition fast path, == explicit-covariance
-    form to 1e-6 relative to the correction. Float64 round-off through a solve of condition
-    <~ 1e5 is ~1e-11 (the Gram path squares it: ~1e-8), so 1e-6 is ample."""
+    """Square-root (SVD) form, and its Gram fast path (a Cholesky solve of the small Gram
+    matrix), == explicit-covariance form to 1e-6 relative to the correction. Float64 round-off
+    through a solve of condition <~ 1e5 is ~1e-11 (the Gram path squares it: ~1e-8), so 1e-6 is
+    ample."""
     rng = np.random.default_rng(100 * E + O + perturb)
     G, c, L, _, rho, u_bar, z = linear_problem(rng, O)
     U = u_bar + rng.normal(size=(E, NU)) @ L.T
