@@ -17,14 +17,15 @@ import jax
 import jax.numpy as jnp
 
 from .controller_base import (ControllerParams, ControllerState, SamplingController, boolean,
-                              cycle_info, next_state, one_of, option, positive_number)
+                              cycle_info, next_state, one_of, option, positive_int,
+                              positive_number)
 from .cycle_call import MAX_CYCLE_INDEX, CycleInfo
 from .errors import UserError
 from .sampling import (SELECTIONS, kept_std, min_time_member, sample_knots, sample_prior, select,
                        shifted_plan)
 from .state import ANGLE_MASK
-from .update import (empc_update, finite_members, trajectory_product_update,
-                     trajectory_update)
+from .update import (empc_update, finite_members, relinearised_outcomes,
+                     trajectory_product_update, trajectory_update)
 
 __all__ = ["EMPC", "EMPCParams", "CycleInfo", "MAX_CYCLE_INDEX"]
 
@@ -60,6 +61,12 @@ class EMPCParams(ControllerParams):
     rho_basis: str = option("variables", one_of("variables", "authors"),
                             "rho weights the performance variables (the paper), or the SVD's "
                             "directions of spread in order (the authors' code; svd, terminal)")
+
+    iterations: int = option(1, positive_int,
+                             "Gauss-Newton steps of the performance index a cycle: each after "
+                             "the first forecasts the prior's members moved to the last "
+                             "posterior mean and updates the prior with what it shows "
+                             "(update.relinearised_outcomes); 1 is the paper's update")
 
     # From the config's top level only (the closed loop builds the goals to match them):
     objective: str = "terminal"          # "terminal" or "trajectory" (every period's goal)
@@ -117,12 +124,24 @@ class EMPC(SamplingController):
             if p.drop_non_finite:
                 U, Z_hat, Z_all, keep = self._left_out(U, Z_hat, Z_all)
             # update: the ensemble Kalman analysis toward the goal (every period's, or the last)
-            if p.objective == "trajectory":
-                goals = jnp.asarray(goal, U.dtype).reshape(Z_all.shape[1:])   # (N, 12)
-                U_post = self._trajectory_update(U, Z_all, goals, sh.rho, options)
-            else:
-                goal = jnp.asarray(goal, U.dtype)
-                U_post = empc_update(U, Z_hat, goal, sh.rho, **options)
+            goal = jnp.asarray(goal, U.dtype)
+            goals = goal.reshape(Z_all.shape[1:]) if p.objective == "trajectory" else goal
+
+            def update(Z_hat, Z_all):
+                if p.objective == "trajectory":
+                    return self._trajectory_update(U, Z_all, goals, sh.rho, options)
+                return empc_update(U, Z_hat, goal, sh.rho, **options)
+
+            U_post = update(Z_hat, Z_all)
+            for _ in range(p.iterations - 1):   # relinearised about the posterior mean
+                moved = jnp.clip(U + (U_post.mean(axis=0) - U.mean(axis=0)), sh.lo, sh.hi)
+                M_all = sh.forecast(qpos, qvel, moved, phys) if whole else None
+                M_hat = M_all[:, -1, :] if whole else sh.forecast(qpos, qvel, moved, phys)[:, -1]
+                if p.drop_non_finite:
+                    moved, M_hat, M_all, _ = self._left_out(moved, M_hat, M_all)
+                U_post = (update(None, relinearised_outcomes(U, moved, M_all, mask))
+                          if p.objective == "trajectory"
+                          else update(relinearised_outcomes(U, moved, M_hat, mask), None))
             # select: the plant's command from the posterior ensemble
             if p.selection == "min_time":
                 ctrl = self._min_time(U, U_post, Z_all, goal, mask)          # (nu,)
@@ -181,11 +200,20 @@ class EMPC(SamplingController):
             Z_raw, keep = Z_all[:, -1], None
             if p.drop_non_finite:
                 flat, _, Z_all, keep = self._left_out(flat, Z_raw, Z_all)
-            if p.objective == "trajectory":
-                post = self._trajectory_update(flat, Z_all, goal.reshape(Z_all.shape[1:]),
-                                               sh.rho, options)
-            else:
-                post = empc_update(flat, Z_all[:, -1], goal, sh.rho, **options)
+
+            def update(Z_all):
+                if p.objective == "trajectory":
+                    return self._trajectory_update(flat, Z_all, goal.reshape(Z_all.shape[1:]),
+                                                   sh.rho, options)
+                return empc_update(flat, Z_all[:, -1], goal, sh.rho, **options)
+
+            post = update(Z_all)
+            for _ in range(p.iterations - 1):   # relinearised about the posterior mean
+                moved = jnp.clip(flat + (post.mean(axis=0) - flat.mean(axis=0)), lo, hi)
+                M_all = sh.forecast(qpos, qvel, moved.reshape(E, K, nu), phys)
+                if p.drop_non_finite:
+                    moved, _, M_all, _ = self._left_out(moved, M_all[:, -1], M_all)
+                post = update(relinearised_outcomes(flat, moved, M_all, mask))
             U_post = post.reshape(E, K, nu)
             if p.selection == "min_time":
                 plan = self._min_time(flat, post, Z_all, goal, mask).reshape(K, nu)

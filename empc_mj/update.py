@@ -257,6 +257,44 @@ def weakest_singular(gram, k):
     return float(s) if s.ndim == 0 else s
 
 
+def relinearised_outcomes(U0, U, Z, angle_mask=None):
+    r"""The outcomes Z of the ensemble U = U0 + (u_i - u_bar0), the prior's members moved to
+    the iterate u_i, carried back to the prior members along the ensemble's own linearisation:
+
+        Z0_e = Z_e + (u_bar0 - u_i) H^T,   H^T = (U~^T U~ + eps I)^{-1} U~^T Z~   (least squares),
+
+    so that one ``empc_update`` of U0 with Z0 is the Gauss-Newton step of the performance index J
+    about u_i, with the prior's C_uu and the Jacobian H taken at u_i (the iterative ensemble
+    Kalman smoother's form, Sakov, Oliver and Bertino 2012):
+
+        u+ = u_bar0 + K_i (z - G(u_i) - H (u_bar0 - u_i)),   K_i = C_uu H^T (H C_uu H^T + C_zz)^-1.
+
+    For a forecast linear in the commands Z0 = G(U0): the step is the first update again.
+
+    Args:
+      U0: (E, n) the cycle's prior members; U: (E, n) the members forecast, U0 moved (and
+        clipped to the actuator range); Z: (E, ...) their forecast, any trailing shape.
+      angle_mask: (...) bool, Z's variables whose differences wrap to (-pi, pi].
+    Returns Z0, Z's shape.
+    """
+    E = Z.shape[0]
+    flat = Z.reshape(E, -1)                                                  # (E, O)
+    mask = None if angle_mask is None else jnp.broadcast_to(angle_mask, Z.shape[1:]).reshape(-1)
+    dZ = _wrapped(flat - flat[0], mask)
+    Zt = dZ - dZ.mean(axis=0)                                                # (E, O)
+    Ut = U - U.mean(axis=0)                                                  # (E, n)
+    # A command direction the prior never perturbs (a vehicle with more rotors than wrench
+    # components, ``Vehicle.perturbation``) has no anomaly: a ridge of 100 ulp of the mean
+    # diagonal keeps the solve positive definite and gives that direction no sensitivity.
+    M = Ut.T @ Ut                                                            # (n, n)
+    ridge = 100 * jnp.finfo(M.dtype).eps * jnp.trace(M) / M.shape[0] + jnp.finfo(M.dtype).tiny
+    M = M + ridge * jnp.eye(M.shape[0], dtype=M.dtype)
+    Ht = (spd_solve(M, Ut.T @ Zt) if M.shape[0] <= UNROLLED_MAX
+          else jax.scipy.linalg.solve(M, Ut.T @ Zt, assume_a="pos"))         # (n, O)
+    shift = U0.mean(axis=0) - U.mean(axis=0)                                 # (n,)
+    return (flat + shift @ Ht).reshape(Z.shape)
+
+
 def _wrapped(d, angle_mask):
     if angle_mask is None:
         return d

@@ -21,6 +21,8 @@ Cases (the paper's quadrotor unless said; errors are of the true state):
   the tighter rho and a force walk of 0.5 N/sqrt(s) from a 0.5 N prior. The same goal.
 * ``hexa-rotor-out-short``: the same failure at a 0.05 s period (a 0.5 s horizon), the yaw and
   its rate left free (rho 1e3), the filter estimating the rotors' efficiencies.
+* ``hexa-rotor-out-iterated``: ``hexa-rotor-out-short`` with EMPC taking three Gauss-Newton
+  steps a cycle (``iterations`` 3, ``EMPC_OPTIONS``).
 * ``circle-weak-rotor``: the circle with rotor 0 at 85 % of its thrust, flown with the wrench
   estimated and with ``rotors`` (an efficiency per actuator). Shown: the tracking RMS against
   the intact vehicle's 3.4 mm (met: within 5 mm).
@@ -69,9 +71,12 @@ CASES = {
         "control_period": 0.05, "horizon_steps": 10,
         "rho": [1e-3] * 5 + [1e3] + [1e-3] * 5 + [1e3]}),
 }
+CASES["hexa-rotor-out-iterated"] = CASES["hexa-rotor-out-short"]
+EMPC_OPTIONS = {"hexa-rotor-out-iterated": {"iterations": 3}}   # EMPC's controller_options
 # The filters flown after "none": the default estimate (the wrench), and where a case says so
 # other ``estimate`` lists too (the column "estimator" reads enkf:<names>).
-FILTERS = {"circle-weak-rotor": [("wrench",), ("rotors",)], "hexa-rotor-out-short": [("rotors",)]}
+FILTERS = {"circle-weak-rotor": [("wrench",), ("rotors",)], "hexa-rotor-out-short": [("rotors",)],
+           "hexa-rotor-out-iterated": [("rotors",)]}
 
 
 def goal(case: str, m: dict, result, reference) -> tuple[str, bool]:
@@ -136,7 +141,8 @@ def main() -> None:
                         estimator = f"enkf:{','.join(names)}"
                     if case == "twin-noise" and estimator == "enkf":
                         extra = {**extra, "estimator_options": CONSISTENT}
-                    options = {} if controller == "empc" else args.controller_options
+                    options = (EMPC_OPTIONS.get(case, {}) if controller == "empc"
+                               else args.controller_options)
                     config = dataclasses.replace(default_config(scenario), **changes, **extra,
                                                  controller=controller, seed=seed,
                                                  controller_options=options,

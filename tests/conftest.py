@@ -2,7 +2,8 @@
 
 Before anything imports JAX: the CPU device count is fixed at two, so that every machine runs
 the same code path (the members-split forecast, ``runtime.member_mesh``); and the persistent
-compilation cache goes to one temporary folder of this session, never to the user's home. The
+compilation cache (with Warp's kernels and matplotlib's cache) goes to one temporary folder of
+this session, never to the user's home. The
 folder is made by the first process that loads this file (pytest-xdist's controller, or the
 only one) and inherited by its workers and by the subprocesses the tests start, and the cache
 is on from the first compile, so that a program one of them compiled is loaded, not compiled
@@ -23,6 +24,9 @@ if not os.environ.get(_SESSION_CACHE):
     os.environ[_SESSION_CACHE] = tempfile.mkdtemp(prefix="empc-mj-test-jax-cache-")
     atexit.register(shutil.rmtree, os.environ[_SESSION_CACHE], ignore_errors=True)
 os.environ["EMPC_MJ_CACHE_DIR"] = os.environ[_SESSION_CACHE]
+# MuJoCo Warp's kernels and matplotlib's font cache, which default to the user's home, too.
+os.environ["WARP_CACHE_PATH"] = os.path.join(os.environ[_SESSION_CACHE], "warp")
+os.environ["MPLCONFIGDIR"] = os.path.join(os.environ[_SESSION_CACHE], "matplotlib")
 
 from empc_mj import runtime  # noqa: E402
 

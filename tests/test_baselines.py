@@ -214,6 +214,8 @@ def test_registry_and_budget():
     ("empc", {"svd_rtol": 1.0}, "empc.svd_rtol must be in [0, 1)"),
     ("empc", {"rho_basis": "rotated"}, "empc.rho_basis must be one of variables, authors"),
     ("empc", {"rho_basis": "authors", "update_method": "gram"}, "needs update_method svd"),
+    ("empc", {"iterations": 0}, "empc.iterations must be an integer >= 1"),
+    ("empc", {"iterations": 1.5}, "empc.iterations must be an integer >= 1"),
 ])
 def test_bad_options(controller, options, needle):
     with pytest.raises(UserError, match=None) as exc:

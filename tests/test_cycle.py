@@ -278,3 +278,28 @@ def test_auto_transfers_do_not_pin_under_the_vmm_allocator(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_command_buffer_update_mode=SKIP_TEMP")
     assert RuntimeOptions().transfers() == "pageable"
     assert RuntimeOptions(host_transfers="pinned").transfers() == "pinned"   # asked for: kept
+
+
+@pytest.mark.parametrize("knots", [1, 2])
+def test_gauss_newton_iterations_keep_the_first_update_on_a_linear_forecast(vehicle, knots):
+    """On the stand-in forecast, linear in the commands, and with no command at its bound
+    (where clipping makes the problem nonlinear), the first update is already the minimiser of
+    J, so two more Gauss-Newton steps (``iterations`` 3: the prior moved to the
+    posterior mean, forecast again, carried back by ``update.relinearised_outcomes``) leave
+    the command and the next first guess where they were, to round-off. Each step's outcomes
+    equal the prior's own to a few float32 ulps of 1.5 m positions, which the update magnifies
+    ~200x into the command (``test_cycle_folds_the_index_in_and_returns_host_values``): ~1e-4 N
+    a step, bound 3e-4 N for two (measured 2.7e-5 N with one knot, 8.9e-5 N with two)."""
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
+    qpos, qvel = state_to_free_joint(X0)
+    goal = np.r_[1.0, 1.0, 1.0, np.zeros(9)]
+    out = []
+    for iterations in (1, 3):
+        ctl = EMPC(vehicle, spec, C.EMPCParams(ensemble=64, iterations=iterations, knots=knots))
+        ctrl, state, _ = ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(5))
+        out.append((ctrl, np.asarray(state.center)))
+    (ctrl1, center1), (ctrl3, center3) = out
+    assert np.abs(ctrl1 - vehicle.trim).max() > 0.5           # a correction worth the name
+    assert np.all(ctrl1 > vehicle.ctrl_lo + 0.1) and np.all(ctrl1 < vehicle.ctrl_hi - 0.1)
+    np.testing.assert_allclose(ctrl3, ctrl1, rtol=0, atol=3e-4)
+    np.testing.assert_allclose(center3, center1, rtol=0, atol=3e-4)

@@ -3,7 +3,8 @@
 References, all NumPy float64 written here: the per-member Kalman form with explicit unbiased
 sample covariances, K = C_uz (C_zz_hat + diag rho^2)^-1, U+ = U + (z_e - Z_hat) K^T; the exact
 Gaussian posterior (MAP mean and covariance) for the population statistics; an explicit
-truncated-SVD gain. The update runs under x64 so that the comparison measures the algorithm,
+truncated-SVD gain; for the Gauss-Newton iterations (``relinearised_outcomes``), the minimiser of
+the performance index J found by SciPy's BFGS. The update runs under x64 so that the comparison measures the algorithm,
 not float32.
 """
 
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from empc_mj.state import ANGLE_MASK
-from empc_mj.update import empc_update
+from empc_mj.update import empc_update, relinearised_outcomes
 
 NU = 4
 
@@ -292,3 +293,61 @@ def test_non_finite_members_take_no_part_in_the_update(method):
     assert np.allclose(ctrl, np.median(got[k], axis=0), rtol=0, atol=1e-12)
     same = finite_members(jnp.asarray(U), jnp.asarray(Z))
     assert np.array_equal(np.asarray(same[0]), U) and np.array_equal(np.asarray(same[1]), Z)
+
+
+@pytest.mark.parametrize("basis", ["full", "wrench"])
+def test_relinearised_outcomes_are_a_linear_forecast_of_the_prior(basis):
+    """For a forecast linear in the commands, the outcomes of the prior moved to an iterate,
+    carried back, are the forecast of the prior members themselves (float64, to 1e-9 of
+    outcomes of size ~10: round-off through a 4 x 4 solve of condition ~1e2 is ~1e-13, and the
+    ridge's bias 100 ulp of the sensitivities). With perturbations in a 2-dimensional basis of the
+    4 commands (a hexarotor's 6 rotors and 4 wrench components, in miniature) the unperturbed
+    directions get no sensitivity and the result is still exact for a move within the basis.
+    A trailing shape (E, N, 12), the trajectory objective's, is carried through."""
+    rng = np.random.default_rng(11)
+    G, c, L, _, _, u_bar, _ = linear_problem(rng, 12)
+    E = 50
+    P = np.eye(NU) if basis == "full" else rng.normal(size=(NU, 2))
+    U0 = u_bar + rng.normal(size=(E, P.shape[1])) @ (L @ P).T if basis == "full" else \
+        u_bar + 0.3 * rng.normal(size=(E, 2)) @ P.T
+    move = (rng.normal(size=P.shape[1]) @ P.T) * 0.5                      # within the basis
+    U = U0 + move
+    forecast = lambda X: np.stack([X @ G.T + c, 2 * (X @ G.T) - c], axis=1)   # noqa: E731
+    Z0 = np.asarray(relinearised_outcomes(jnp.asarray(U0), jnp.asarray(U),
+                                          jnp.asarray(forecast(U))))
+    assert Z0.shape == (E, 2, 12)
+    np.testing.assert_allclose(Z0, forecast(U0), rtol=0, atol=1e-9 * np.abs(forecast(U0)).max())
+
+
+def test_gauss_newton_steps_reach_the_minimum_of_the_performance_index():
+    """Iterating the update (each step: the prior moved to the last posterior mean, forecast,
+    carried back, and the prior updated) finds the minimiser of the paper's J on a nonlinear
+    forecast, z_i = u_i + 0.8 u_{i+1}^2 (float64), far from the prior for its spread (0.3 against
+    0.02, rho = 0.01), where one update, linear in its extrapolation, stops 0.036 short.
+    Measured: 3.7e-4 after two more steps, fixed from then on, since the iteration's fixed point
+    is that of the ensemble's mean forecast, which exceeds the forecast of its mean by
+    0.8 sigma^2 = 3.2e-4 per variable: bound 1e-3. J comes within 1e-4 of its minimum."""
+    import scipy.optimize
+    rng = np.random.default_rng(3)
+    E, rho = 200, np.full(4, 0.01)
+
+    def forecast(U):
+        return U + 0.8 * np.roll(U, -1, axis=-1) ** 2
+
+    U0 = rng.normal(scale=0.02, size=(E, 4))
+    u_bar, C_inv = U0.mean(0), np.linalg.inv(np.cov(U0.T))
+    z = forecast(np.array([0.3, -0.2, 0.25, 0.1]))
+
+    def J(u):
+        return 0.5 * np.sum(((z - forecast(u)) / rho) ** 2) + 0.5 * (u - u_bar) @ C_inv @ (u - u_bar)
+
+    best = scipy.optimize.minimize(J, np.zeros(4), method="BFGS", options={"gtol": 1e-10}).x
+    post = update(U0, forecast(U0), z, rho)
+    first = np.abs(post.mean(0) - best).max()
+    for _ in range(4):
+        U = U0 + (post.mean(0) - u_bar)
+        Z0 = np.asarray(relinearised_outcomes(*(jnp.asarray(a) for a in (U0, U, forecast(U)))))
+        post = update(U0, Z0, z, rho)
+    assert first > 0.02
+    assert np.abs(post.mean(0) - best).max() <= 1e-3
+    assert J(post.mean(0)) <= J(best) * (1 + 1e-4)
