@@ -4,8 +4,8 @@ References, all NumPy float64 written here: the per-member Kalman form with expl
 sample covariances, K = C_uz (C_zz_hat + diag rho^2)^-1, U+ = U + (z_e - Z_hat) K^T; the exact
 Gaussian posterior (MAP mean and covariance) for the population statistics; an explicit
 truncated-SVD gain; for the Gauss-Newton iterations (``relinearised_outcomes``), the minimiser of
-the performance index J found by SciPy's BFGS. The update runs under x64 so that the comparison measures the algorithm,
-not float32.
+the performance index J found by SciPy's BFGS. The update runs under x64 so that the comparison
+measures the algorithm, not float32.
 """
 
 import jax
@@ -307,9 +307,12 @@ def test_relinearised_outcomes_are_a_linear_forecast_of_the_prior(basis):
     rng = np.random.default_rng(11)
     G, c, L, _, _, u_bar, _ = linear_problem(rng, 12)
     E = 50
-    P = np.eye(NU) if basis == "full" else rng.normal(size=(NU, 2))
-    U0 = u_bar + rng.normal(size=(E, P.shape[1])) @ (L @ P).T if basis == "full" else \
-        u_bar + 0.3 * rng.normal(size=(E, 2)) @ P.T
+    if basis == "full":
+        P = np.eye(NU)
+        U0 = u_bar + rng.normal(size=(E, NU)) @ L.T
+    else:                                       # every member in the span of P's two columns
+        P = rng.normal(size=(NU, 2))
+        U0 = u_bar + 0.3 * rng.normal(size=(E, 2)) @ P.T
     move = (rng.normal(size=P.shape[1]) @ P.T) * 0.5                      # within the basis
     U = U0 + move
     forecast = lambda X: np.stack([X @ G.T + c, 2 * (X @ G.T) - c], axis=1)   # noqa: E731
@@ -339,7 +342,8 @@ def test_gauss_newton_steps_reach_the_minimum_of_the_performance_index():
     z = forecast(np.array([0.3, -0.2, 0.25, 0.1]))
 
     def J(u):
-        return 0.5 * np.sum(((z - forecast(u)) / rho) ** 2) + 0.5 * (u - u_bar) @ C_inv @ (u - u_bar)
+        du = u - u_bar
+        return 0.5 * np.sum(((z - forecast(u)) / rho) ** 2) + 0.5 * du @ C_inv @ du
 
     best = scipy.optimize.minimize(J, np.zeros(4), method="BFGS", options={"gtol": 1e-10}).x
     post = update(U0, forecast(U0), z, rho)
