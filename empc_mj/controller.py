@@ -125,23 +125,23 @@ class EMPC(SamplingController):
                 U, Z_hat, Z_all, keep = self._left_out(U, Z_hat, Z_all)
             # update: the ensemble Kalman analysis toward the goal (every period's, or the last)
             goal = jnp.asarray(goal, U.dtype)
-            goals = goal.reshape(Z_all.shape[1:]) if p.objective == "trajectory" else goal
+            every_period = p.objective == "trajectory"
 
-            def update(Z_hat, Z_all):
-                if p.objective == "trajectory":
-                    return self._trajectory_update(U, Z_all, goals, sh.rho, options)
-                return empc_update(U, Z_hat, goal, sh.rho, **options)
+            def update(Z):          # Z: (E, N, 12) for every period's goal, else (E, 12)
+                if every_period:
+                    return self._trajectory_update(U, Z, goal.reshape(Z.shape[1:]), sh.rho,
+                                                   options)
+                return empc_update(U, Z, goal, sh.rho, **options)
 
-            U_post = update(Z_hat, Z_all)
+            U_post = update(Z_all if every_period else Z_hat)
             for _ in range(p.iterations - 1):   # relinearised about the posterior mean
                 moved = jnp.clip(U + (U_post.mean(axis=0) - U.mean(axis=0)), sh.lo, sh.hi)
                 M_all = sh.forecast(qpos, qvel, moved, phys) if whole else None
                 M_hat = M_all[:, -1, :] if whole else sh.forecast(qpos, qvel, moved, phys)[:, -1]
                 if p.drop_non_finite:
                     moved, M_hat, M_all, _ = self._left_out(moved, M_hat, M_all)
-                U_post = (update(None, relinearised_outcomes(U, moved, M_all, mask))
-                          if p.objective == "trajectory"
-                          else update(relinearised_outcomes(U, moved, M_hat, mask), None))
+                U_post = update(relinearised_outcomes(U, moved, M_all if every_period else M_hat,
+                                                      mask))
             # select: the plant's command from the posterior ensemble
             if p.selection == "min_time":
                 ctrl = self._min_time(U, U_post, Z_all, goal, mask)          # (nu,)

@@ -3,11 +3,11 @@
 Before anything imports JAX: the CPU device count is fixed at two, so that every machine runs
 the same code path (the members-split forecast, ``runtime.member_mesh``); and the persistent
 compilation cache (with Warp's kernels and matplotlib's cache) goes to one temporary folder of
-this session, never to the user's home. The
-folder is made by the first process that loads this file (pytest-xdist's controller, or the
-only one) and inherited by its workers and by the subprocesses the tests start, and the cache
-is on from the first compile, so that a program one of them compiled is loaded, not compiled
-again, by the others (the same executable: results are unchanged).
+this session, never to the user's home. The folder is made by the first process that loads
+this file (pytest-xdist's controller, or the only one) and inherited by its workers and by the
+subprocesses the tests start, and the cache is on from the first compile, so that a program
+one of them compiled is loaded, not compiled again, by the others (the same executable:
+results are unchanged).
 """
 
 from __future__ import annotations
