@@ -21,6 +21,7 @@ from .controller_base import (ControllerParams, ControllerState, SamplingControl
                               positive_number)
 from .cycle_call import MAX_CYCLE_INDEX, CycleInfo
 from .errors import UserError
+from .model import CONTROLLED
 from .sampling import (SELECTIONS, kept_std, min_time_member, sample_knots, sample_prior, select,
                        shifted_plan)
 from .state import ANGLE_MASK
@@ -62,6 +63,11 @@ class EMPCParams(ControllerParams):
                             "rho weights the performance variables (the paper), or the SVD's "
                             "directions of spread in order (the authors' code; svd, terminal)")
 
+    sampling: str = option("random", one_of("random", "exact"),
+                           "the first guess's draws: random, or moved to exact sample moments "
+                           "(mean 0, covariance I over the perturbed directions; "
+                           "sampling.exact_moments), which takes the draw's chance out of the "
+                           "gain; needs more members than directions")
     iterations: int = option(1, positive_int,
                              "Gauss-Newton steps of the performance index a cycle: each after "
                              "the first forecasts the prior's members moved to the last "
@@ -89,6 +95,12 @@ class EMPCParams(ControllerParams):
             raise UserError("invalid configuration: rho_basis authors pairs rho with the "
                             "terminal update's singular directions: it needs update_method svd "
                             "and the terminal objective")
+        directions = config.control_knots * len(CONTROLLED)     # the draws' dimension
+        if params.sampling == "exact" and config.ensemble <= directions:
+            raise UserError(f"invalid configuration: controller_options empc.sampling exact "
+                            f"needs more members than perturbed directions "
+                            f"({config.control_knots} knots x {len(CONTROLLED)} = {directions}), "
+                            f"got ensemble {config.ensemble}")
         return dataclasses.replace(params, objective=config.objective,
                                    indicators=tuple(config.objective_indicators),
                                    knots=config.control_knots)
@@ -111,7 +123,7 @@ class EMPC(SamplingController):
             k_prior, k_goal = jax.random.split(key)
             # sample: the first guess around the last command, in the vehicle's wrench basis
             U = sample_prior(k_prior, state.center, state.sigma, sh.P, p.ensemble, sh.lo,
-                             sh.hi)                                           # (E, nu)
+                             sh.hi, exact=p.sampling == "exact")              # (E, nu)
             options = dict(angle_mask=mask, key=k_goal, perturb_goals=p.perturb_goals,
                            svd_rtol=p.svd_rtol, ctrl_lo=sh.lo, ctrl_hi=sh.hi,
                            method=p.update_method, rho_basis=p.rho_basis)
@@ -189,7 +201,7 @@ class EMPC(SamplingController):
         def cycle(state: ControllerState, qpos, qvel, goal, key, phys=None):
             k_prior, k_goal = jax.random.split(key)
             U = sample_knots(k_prior, state.center, state.sigma, sh.P, p.ensemble, sh.lo,
-                             sh.hi)                                           # (E, K, nu)
+                             sh.hi, exact=p.sampling == "exact")              # (E, K, nu)
             E, nu = U.shape[0], U.shape[2]
             Z_all = sh.forecast(qpos, qvel, U, phys)                          # (E, N, 12)
             goal = jnp.asarray(goal, U.dtype)

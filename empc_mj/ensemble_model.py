@@ -37,6 +37,7 @@ from .integrate import TABLEAUS, JointLayout, rk_step
 from .model import Vehicle
 from .estimation_settings import NOMINAL, PHYSICAL, EstimatorParams, groups  # noqa: F401
 from .plant import steps_per_period
+from .sampling import exact_moments
 from .state import free_joint_to_state, state_to_free_joint, wrap_angle, ANGLE_MASK
 
 class EnsembleState(NamedTuple):
@@ -58,10 +59,7 @@ def init(params: EstimatorParams, x0, key, ensemble: int) -> EnsembleState:
     P = len(params.columns)
     # One draw for both (each jax.random.normal is a ~1 s compile of its own on the CPU).
     eps = jax.random.normal(key, (ensemble, 12 + P), x0.dtype)           # (E, 12 + P)
-    eps = eps - eps.mean(axis=0)
-    if ensemble > 12 + P:
-        Q, R = jnp.linalg.qr(eps)                                         # (E, n), (n, n)
-        eps = Q * jnp.sign(jnp.diag(R)) * jnp.sqrt(ensemble - 1.0)        # (E, n) exact moments
+    eps = exact_moments(eps) if ensemble > 12 + P else eps - eps.mean(axis=0)
     members = x0 + groups(params.state_std) * eps[:, :12]
     members = jnp.where(ANGLE_MASK, wrap_angle(members), members)
     theta = params.nominal[list(params.columns)] + params.theta_std * eps[:, 12:]

@@ -47,21 +47,45 @@ class SpreadRule:
         return jnp.clip(s, self.floor * self.sigma0, self.sigma0)
 
 
-def sample_prior(key, center, sigma, P, E, ctrl_lo, ctrl_hi):
+def exact_moments(eps):
+    """The draws (E, d) moved to second-order exact sampling: their sample mean exactly 0 and
+    their sample covariance (ddof 1) exactly I. With the centred draws' thin QR factorisation
+    Q R (R's diagonal made positive), eps' = sqrt(E - 1) Q = (eps - mean) L^{-T} for L L^T their
+    sample covariance; the QR keeps float32 exact where that covariance is ill-conditioned
+    (E near d). The ensemble update's gain is a ratio of sample covariances; with C_uu exact,
+    only the forecast's own curvature and noise remain in it, not the draw's chance imbalance
+    between directions. Needs E > d (``EMPC``'s check)."""
+    centred = eps - eps.mean(axis=0)                                     # (E, d)
+    Q, R = jnp.linalg.qr(centred)                                        # (E, d), (d, d)
+    sign = jnp.where(jnp.diagonal(R) < 0, -1.0, 1.0).astype(eps.dtype)   # (d,)
+    return jnp.sqrt(jnp.asarray(eps.shape[0] - 1, eps.dtype)) * Q * sign
+
+
+def _draws(key, shape, dtype, exact):
+    """N(0, I) draws (E, ..., k), moment-exact over the flattened (..., k) when ``exact``."""
+    eps = jax.random.normal(key, shape, dtype)
+    if not exact:
+        return eps
+    return exact_moments(eps.reshape(shape[0], -1)).reshape(shape)
+
+
+def sample_prior(key, center, sigma, P, E, ctrl_lo, ctrl_hi, exact=False):
     """U_0 = center + sigma * eps P^T, eps ~ N(0, I_k), clipped to the actuator range: (E, nu).
 
     P (nu, k) is the perturbation basis (``Vehicle.perturbation``); the identity gives
-    i.i.d. N(0, sigma^2) per actuator.
+    i.i.d. N(0, sigma^2) per actuator. ``exact``: the draws' sample moments made exact
+    (``exact_moments``).
     """
-    eps = jax.random.normal(key, (E, P.shape[1]), center.dtype)          # (E, k)
+    eps = _draws(key, (E, P.shape[1]), center.dtype, exact)              # (E, k)
     return jnp.clip(center + sigma * eps @ P.T, ctrl_lo, ctrl_hi)
 
 
-def sample_knots(key, center, sigma, P, E, ctrl_lo, ctrl_hi):
+def sample_knots(key, center, sigma, P, E, ctrl_lo, ctrl_hi, exact=False):
     """``sample_prior`` for K piecewise-constant commands: center (K, nu), each member perturbing
-    every knot independently, U_0 = center + sigma * eps P^T, eps ~ N(0, I) (E, K, k): (E, K, nu).
+    every knot independently, U_0 = center + sigma * eps P^T, eps ~ N(0, I) (E, K, k): (E, K, nu);
+    ``exact`` makes the moments of all K k draws together exact.
     """
-    eps = jax.random.normal(key, (E, *center.shape[:-1], P.shape[1]), center.dtype)  # (E, K, k)
+    eps = _draws(key, (E, *center.shape[:-1], P.shape[1]), center.dtype, exact)  # (E, K, k)
     return jnp.clip(center + sigma * eps @ P.T, ctrl_lo, ctrl_hi)
 
 

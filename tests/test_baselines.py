@@ -216,11 +216,22 @@ def test_registry_and_budget():
     ("empc", {"rho_basis": "authors", "update_method": "gram"}, "needs update_method svd"),
     ("empc", {"iterations": 0}, "empc.iterations must be an integer >= 1"),
     ("empc", {"iterations": 1.5}, "empc.iterations must be an integer >= 1"),
+    ("empc", {"sampling": "sobol"}, "empc.sampling must be one of random, exact"),
 ])
 def test_bad_options(controller, options, needle):
     with pytest.raises(UserError, match=None) as exc:
         check_options(climb(controller, options))
     assert needle in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_exact_sampling_needs_more_members_than_directions():
+    """4 knots of the 4 perturbed directions are 16: E = 17 is the least that samples them
+    exactly, E = 16 is one line."""
+    check_options(climb("empc", {"sampling": "exact"}, ensemble=17, control_knots=4))
+    with pytest.raises(UserError) as exc:
+        check_options(climb("empc", {"sampling": "exact"}, ensemble=16, control_knots=4))
+    assert "(4 knots x 4 = 16), got ensemble 16" in str(exc.value)
+    assert "\n" not in str(exc.value)
 
 
 def test_bad_options_from_the_cli(capsys, tmp_path):

@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from empc_mj.sampling import SpreadRule, sample_prior, select
+from empc_mj.sampling import SpreadRule, exact_moments, sample_knots, sample_prior, select
+from empc_mj.update import empc_update
 
 SCALE = jnp.asarray([1.0, 1.0, 2.0, 0.5])     # per-actuator scale (not all equal on purpose)
 P = jnp.diag(SCALE)                           # a diagonal perturbation basis
@@ -96,6 +97,57 @@ def test_sample_prior_respects_bounds():
     U = np.asarray(sample_prior(jax.random.key(1), center, 1.0, P, 5000, lo, hi))
     assert np.all(U >= np.asarray(lo)) and np.all(U <= np.asarray(hi))
     assert (U[:, 0] == 0).any() and (U[:, 2] == 3).any() and (U[:, 3] == 12).mean() > 0.7
+
+
+def test_exact_moments():
+    """E = 41 draws of 40 directions (the least E allows, where the draws' own covariance is
+    nearly singular): mean 0 and covariance I, to float32 round-off on O(1) sums of 41 terms
+    (1e-5; measured 5e-7 and 4e-7); the random draws it starts from are 0.4 off in the mean."""
+    eps = jax.random.normal(jax.random.key(4), (41, 40))
+    out = np.asarray(exact_moments(eps), float)
+    assert np.abs(np.asarray(eps).mean(0)).max() > 0.1
+    np.testing.assert_allclose(out.mean(0), 0, atol=1e-5)
+    np.testing.assert_allclose(np.cov(out.T), np.eye(40), atol=1e-5)
+    # the held command's draws: mean the centre, covariance sigma^2 P P^T, to float32 on 6 and
+    # on sigma^2 scale^2 <= 0.04
+    U = np.asarray(sample_prior(jax.random.key(5), jnp.full(4, 6.0), 0.1, P, 8, jnp.zeros(4),
+                                jnp.full(4, 12.0), exact=True), float)
+    np.testing.assert_allclose(U.mean(0), 6.0, atol=4e-6)
+    np.testing.assert_allclose(np.cov(U.T), 0.01 * np.asarray(P @ P.T), atol=1e-6)
+
+
+def test_exact_knots_gain_is_the_kalman_gain():
+    """On a linear forecast z = z0 + G u of 5 knots x 4 rotors (d = 20, E = 30), the update's
+    mean is the exact Kalman step with C_uu = sigma^2 I, u+ = c + s^2 G^T (s^2 G G^T + R)^-1
+    (z - z0 - G c), once the first guess's moments are exact (``sample_knots(exact=True)``);
+    from random draws it is off by 0.8 of the step. Float32 on a well-conditioned gain (the
+    whitened spread's eigenvalues 0.2 to 5.8): 1e-4 of the step (measured 2e-6)."""
+    rng = np.random.default_rng(5)
+    K, nu, E, sigma = 5, 4, 30, 0.1
+    G = rng.normal(size=(12, K * nu)).astype(np.float32)               # (O, d)
+    z0, goal = rng.normal(size=(2, 12)).astype(np.float32)
+    rho = np.full(12, 0.3, np.float32)
+    center = np.full((K, nu), 6.0)
+    c = center.reshape(-1)
+    G64 = G.astype(float)
+    gain = sigma ** 2 * G64.T @ np.linalg.inv(sigma ** 2 * G64 @ G64.T + np.diag(rho ** 2.0))
+    want = c + gain @ (goal - z0 - G64 @ c)
+
+    @jax.jit
+    def posterior_mean(eps):               # one program for both draws
+        U = jnp.clip(6.0 + sigma * eps, 0.0, 12.0)                     # sample_knots, P = I
+        flat = U.reshape(E, -1)
+        post = empc_update(flat, z0 + flat @ G.T, goal, rho)
+        return post.mean(axis=0)
+
+    def step(exact):
+        U = sample_knots(jax.random.key(6), jnp.asarray(center, jnp.float32), sigma,
+                         jnp.eye(nu), E, jnp.zeros(nu), jnp.full(nu, 12.0), exact=exact)
+        return np.asarray(posterior_mean((U - 6.0) / sigma), float)
+
+    size = np.abs(want - c).max()
+    assert np.abs(step(True) - want).max() < 1e-4 * size
+    assert np.abs(step(False) - want).max() > 0.1 * size
 
 
 def test_select():
