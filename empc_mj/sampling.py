@@ -51,7 +51,7 @@ def exact_moments(eps):
     """The draws (E, d) moved to second-order exact sampling: their sample mean exactly 0 and
     their sample covariance (ddof 1) exactly I. With the centred draws' thin QR factorisation
     Q R (R's diagonal made positive), eps' = sqrt(E - 1) Q = (eps - mean) L^{-T} for L L^T their
-    sample covariance; the QR keeps float32 exact where that covariance is ill-conditioned
+    sample covariance; the QR stays accurate in float32 where that covariance is ill-conditioned
     (E near d). The ensemble update's gain is a ratio of sample covariances; with C_uu exact,
     only the forecast's own curvature and noise remain in it, not the draw's chance imbalance
     between directions. Needs E > d (``EMPC``'s check)."""
