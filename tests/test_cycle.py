@@ -338,3 +338,26 @@ def test_gauss_newton_iterations_converge_on_a_curved_forecast(vehicle):
     first = np.abs(ctrl[3] - ctrl[1]).max()
     assert first > 0.3, ctrl
     assert np.abs(ctrl[5] - ctrl[3]).max() < first / 20, ctrl
+
+
+@pytest.mark.parametrize("knots", [1, 2])
+def test_exact_sampling_takes_the_draw_out_of_the_command(vehicle, knots):
+    """On the stand-in forecast, linear in the commands and away from the bounds, the posterior
+    mean is the Kalman step of the prior's covariance; with ``sampling`` exact that covariance
+    is the prior's own whatever the draw, so two keys give one command (``selection`` mean), to
+    the ~1e-4 N a cycle's float32 round-off makes of it (bound 3e-4 N, as the iterations' test
+    argues). Random draws of 64 members over 4 K directions leave the sample covariance
+    ~sqrt(4 K / 64) off, and the two keys' commands apart by far more than that (measured: exact
+    2.3e-5 / 2.2e-5 N, random 0.12 / 0.53 N, for one and two knots)."""
+    spec = ForecastSpec(control_period=0.25, periods=4, max_dt=0.125)
+    qpos, qvel = state_to_free_joint(X0)
+    goal = np.r_[1.0, 1.0, 1.0, np.zeros(9)]
+    spread = {}
+    for sampling in ("random", "exact"):
+        ctl = EMPC(vehicle, spec, C.EMPCParams(ensemble=64, sampling=sampling, selection="mean",
+                                               knots=knots))
+        a, b = (ctl.step(ctl.init(), qpos, qvel, goal, jax.random.key(k))[0] for k in (5, 6))
+        assert np.all(a > vehicle.ctrl_lo + 0.1) and np.all(a < vehicle.ctrl_hi - 0.1)
+        spread[sampling] = np.abs(a - b).max()
+    assert spread["exact"] < 3e-4
+    assert spread["random"] > 30 * 3e-4
