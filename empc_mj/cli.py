@@ -81,7 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("compare", help="EMPC vs the sampling baselines and NMPC over seeds; "
                        "writes runs/compare-<timestamp>/ (table.md, results.json, plots)")
     c.add_argument("--scenarios", default="all",
-                   help="comma-separated scenarios, or all (the default: every scenario)")
+                   help="comma-separated scenarios, or all (the default: every scenario "
+                        "but hover-wind-80hz, a third of real time on two CPU cores)")
     c.add_argument("--controllers", default="empc,mppi,ps,cem,nmpc",
                    help="comma-separated controllers")
     c.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per scenario x controller")
@@ -106,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "grid x seeds, each run as `run` flies it; writes DIR/ (results.json, "
                        "table.md, plots)")
     s.add_argument("--scenarios", required=True,
-                   help="comma-separated scenarios, or all (every scenario)")
+                   help="comma-separated scenarios, or all (every scenario but hover-wind-80hz)")
     s.add_argument("--controllers", default="empc", help="comma-separated controllers")
     s.add_argument("--models", help="comma-separated MJCF files (default: each scenario's)")
     s.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 per grid point")
@@ -142,11 +143,12 @@ def _settings(items) -> dict:
 
 
 def scenario_list(text: str, command: str) -> list[str]:
-    """--scenarios: comma-separated names, or ``all`` for every registered scenario."""
+    """--scenarios: comma-separated names, or ``all`` for every registered scenario but the
+    slow ones (``scenarios.NOT_IN_ALL``)."""
     from .compare import parse_list
-    from .scenarios import SCENARIOS
+    from .scenarios import NOT_IN_ALL, SCENARIOS
     names = parse_list(text, "scenarios", command)
-    return list(SCENARIOS) if names == ["all"] else names
+    return [n for n in SCENARIOS if n not in NOT_IN_ALL] if names == ["all"] else names
 
 
 def _resolve_config(args):

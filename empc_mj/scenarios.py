@@ -56,6 +56,23 @@ def hover_wind() -> RunConfig:
                      wind={"mean": [3.0, 0.0, 0.0], "turbulence": 0.5, "length_scale": 10.0})
 
 
+def hover_wind_80hz() -> RunConfig:
+    """hover-wind on the px4 sensor at 80 Hz with the ensemble filter: held within 2 cm RMS.
+
+    Measured, filtered and controlled every 0.0125 s, the filter estimating the wind's wrench
+    (a force walk of 0.5 N/sqrt(s) from a 0.5 N prior), a 1 s horizon of 10 knots, the goal
+    every 0.025 s from 0.125 s on (the vehicle must tilt before it can move) and a tight rho.
+    At hover-wind's 4 Hz no controller holds 2 cm on this sensor (docs/estimation.md: the LQG
+    frontier)."""
+    periods = 80
+    goals = tuple(int(n >= 10 and n % 2 == 0) for n in range(1, periods + 1))
+    return dataclasses.replace(
+        hover_wind(), scenario="hover-wind-80hz", sensor_noise="px4", estimator="enkf",
+        estimator_options={"force_rate": 0.5, "force_std": 0.5}, control_period=0.0125,
+        forecast_max_dt=0.0125, horizon_steps=periods, control_knots=10, objective="trajectory",
+        objective_indicators=goals, sigma0=0.05, rho=(3e-4,) * 3 + (3e-3,) * 9)
+
+
 def waypoints_noisy() -> RunConfig:
     """Experiment 2 on the ``px4`` sensor preset. The flight plan switches on what the vehicle
     measures, so the switching MAE is 0.03, above the preset's noise floor (MAE ~0.02)."""
@@ -108,12 +125,17 @@ SCENARIOS: dict[str, Callable[[], RunConfig]] = {
     "waypoints-relaxed": waypoints_relaxed,
     "climb-payload": climb_payload,
     "hover-wind": hover_wind,
+    "hover-wind-80hz": hover_wind_80hz,
     "waypoints-noisy": waypoints_noisy,
     "hexa-rotor-out": hexa_rotor_out,
     "figure8": figure8,
     "circle": circle,
     "helix": helix,
 }
+
+# Left out of ``--scenarios all`` (compare, sweep): flown at 80 Hz over an 80-period horizon, it
+# runs at about a third of real time on two CPU cores. Named, it flies like any other.
+NOT_IN_ALL = ("hover-wind-80hz",)
 
 
 def default_config(name: str) -> RunConfig:

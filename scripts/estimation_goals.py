@@ -19,6 +19,8 @@ Cases (the paper's quadrotor unless said; errors are of the true state):
 * ``hover-wind-fast``: ``hover-wind`` at 40 Hz, tuned (``HOVER_WIND_FAST``): the sensor measures
   every 0.025 s period, over a 1 s horizon of 10 knots, the goal every period from 0.1 s on,
   the tighter rho and a force walk of 0.5 N/sqrt(s) from a 0.5 N prior. The same goal.
+* ``hover-wind-80hz``: the scenario of that name, ``hover-wind`` measured, filtered and
+  controlled at 80 Hz (the goal every 0.025 s of a 1 s horizon, as at 40 Hz). The same goal.
 * ``hexa-rotor-out-short``: the same failure at a 0.05 s period (a 0.5 s horizon), the yaw and
   its rate left free (rho 1e3), the filter estimating the rotors' efficiencies.
 * ``hexa-rotor-out-iterated``: ``hexa-rotor-out-short`` with EMPC taking three Gauss-Newton
@@ -62,6 +64,7 @@ CASES = {
     "waypoints-mass": ("waypoints", {"plant_scale": {"mass": 1.1, "thrust": 0.95}}),
     "hover-wind": ("hover-wind", {"sensor_noise": "px4"}),
     "hover-wind-fast": ("hover-wind", HOVER_WIND_FAST),
+    "hover-wind-80hz": ("hover-wind-80hz", {}),
     "hexa-rotor-out": ("hexa-rotor-out", {}),
     "twin-noise": ("climb", {"sensor_noise": WHITE_PX4}),   # + CONSISTENT
     "twin-exact": ("climb", {}),
@@ -136,7 +139,8 @@ def main() -> None:
                 reference = None
                 filters = [("enkf", names) for names in FILTERS.get(case, [("wrench",)])]
                 for estimator, names in [("none", ()), *filters]:
-                    extra = {**ENKF, "estimate": names} if estimator == "enkf" else {}
+                    extra = ({**ENKF, "estimate": names} if estimator == "enkf"
+                             else {"estimator": "none"})     # whatever the scenario's own
                     if estimator == "enkf" and case in FILTERS:
                         estimator = f"enkf:{','.join(names)}"
                     if case == "twin-noise" and estimator == "enkf":

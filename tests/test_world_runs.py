@@ -47,6 +47,18 @@ def test_scenarios_are_registered_and_the_old_ones_kept_their_world():
     assert default_config("hexa-rotor-out").rotor_failure["time"] == 20.0
 
 
+def test_hover_wind_80hz_is_hover_wind_measured_filtered_and_controlled_at_80_hz():
+    base, fast = default_config("hover-wind"), default_config("hover-wind-80hz").validated()
+    assert (fast.model, fast.wind, fast.initial_state, fast.waypoints, fast.duration) == (
+        base.model, base.wind, base.initial_state, base.waypoints, base.duration)
+    assert (fast.sensor_noise, fast.estimator, fast.estimate) == ("px4", "enkf", ("wrench",))
+    assert fast.control_period == fast.forecast_max_dt == 0.0125
+    assert fast.horizon == pytest.approx(1.0) and fast.objective == "trajectory"
+    # The goal every 0.025 s from 0.125 s on: the ends of periods 10, 12, ..., 80.
+    ends = fast.control_period * (1 + np.flatnonzero(fast.objective_indicators))
+    np.testing.assert_allclose(ends, np.arange(0.125, 1.0 + 1e-9, 0.025), rtol=0, atol=1e-12)
+
+
 def test_measured_is_the_truth_plus_the_sensors_noise(noisy_windy):
     _, traj, _ = noisy_windy
     err = traj["measured"] - traj["state"]
