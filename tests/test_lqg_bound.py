@@ -2,21 +2,15 @@
 an independent computation: the filter's and the regulator's gains by iterating their Riccati
 recursions, and the stationary covariance of the true state and its estimate flown together."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "lqg_bound.py"
+import script_module
 
 
 @pytest.fixture(scope="module")
 def bound():
-    spec = importlib.util.spec_from_file_location("lqg_bound", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return script_module.load("lqg_bound")
 
 
 @pytest.fixture(scope="module")

@@ -2,21 +2,15 @@
 against an independent computation: the closed-form transition of the gust model, its process
 noise by quadrature, and the Kalman recursion iterated to its fixed point."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "position_floor.py"
+import script_module
 
 
 @pytest.fixture(scope="module")
 def floor():
-    spec = importlib.util.spec_from_file_location("position_floor", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return script_module.load("position_floor")
 
 
 def transition(t: float, tau: float) -> np.ndarray:
