@@ -140,7 +140,7 @@ def main() -> None:
                 filters = [("enkf", names) for names in FILTERS.get(case, [("wrench",)])]
                 for estimator, names in [("none", ()), *filters]:
                     extra = ({**ENKF, "estimate": names} if estimator == "enkf"
-                             else {"estimator": "none"})     # whatever the scenario's own
+                             else {"estimator": "none"})   # even where the scenario filters
                     if estimator == "enkf" and case in FILTERS:
                         estimator = f"enkf:{','.join(names)}"
                     if case == "twin-noise" and estimator == "enkf":
