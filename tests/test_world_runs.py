@@ -59,6 +59,22 @@ def test_hover_wind_80hz_is_hover_wind_measured_filtered_and_controlled_at_80_hz
     np.testing.assert_allclose(ends, np.arange(0.125, 1.0 + 1e-9, 0.025), rtol=0, atol=1e-12)
 
 
+def test_hover_wind_80hz_flies_on_its_filtered_estimate(tmp_path):
+    # 40 cycles from rest into the 3 m/s wind. The px4 sensor's position noise is 2 cm an axis
+    # (3.5 cm in 3-D); after 20 analyses the filter's estimate is ~1 cm off the truth (seeds
+    # 0-2: 0.96-1.23 cm against the measurement's 3.3-3.6 cm), and a 20-sample RMS scatters by
+    # ~10 %, so 0.6 of the measurement's error is a margin of ~1.7x. The wind pushes the
+    # vehicle 7-11 cm before the loop holds it.
+    _, traj, m = fly(tmp_path, "hover-wind-80hz", "--duration", "0.5", "--no-record",
+                     "--no-figures")
+    assert m["status"] == "ok" and len(traj["t"]) == 40 and np.all(np.isfinite(traj["state"]))
+    def off(key):        # 3-D RMS position error over the last 20 cycles
+        return np.sqrt(np.mean(np.sum((traj[key][20:, :3] - traj["state"][20:, :3]) ** 2, 1)))
+
+    assert off("estimate") < 0.6 * off("measured")
+    assert np.abs(traj["state"][:, :3] - traj["goal"][:, :3]).max() < 0.25
+
+
 def test_measured_is_the_truth_plus_the_sensors_noise(noisy_windy):
     _, traj, _ = noisy_windy
     err = traj["measured"] - traj["state"]
