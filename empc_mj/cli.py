@@ -82,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "writes runs/compare-<timestamp>/ (table.md, results.json, plots)")
     c.add_argument("--scenarios", default="all",
                    help="comma-separated scenarios, or all (the default: every scenario "
-                        "but hover-wind-80hz, a third of real time on two CPU cores)")
+                        "but the slow 80 Hz ones, hover-wind-80hz and hexa-rotor-out-80hz)")
     c.add_argument("--controllers", default="empc,mppi,ps,cem,nmpc",
                    help="comma-separated controllers")
     c.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per scenario x controller")
@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "grid x seeds, each run as `run` flies it; writes DIR/ (results.json, "
                        "table.md, plots)")
     s.add_argument("--scenarios", required=True,
-                   help="comma-separated scenarios, or all (every scenario but hover-wind-80hz)")
+                   help="comma-separated scenarios, or all (every scenario but the 80 Hz ones)")
     s.add_argument("--controllers", default="empc", help="comma-separated controllers")
     s.add_argument("--models", help="comma-separated MJCF files (default: each scenario's)")
     s.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 per grid point")

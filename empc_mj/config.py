@@ -46,6 +46,10 @@ class RunConfig:
     perturb_goals: bool = False           # perturbed goals z_e ~ N(z, C_zz)
     svd_rtol: float = 0.0                 # truncate singular values below rtol * max
     update_method: str = "svd"            # "svd" (paper) or "gram" (same result, see update.py)
+    perturbation_basis: str = "wrench"    # the first guess's directions: "wrench" (the paper's
+                                          # four) or "actuators" (every rotor)
+    posterior_bounds: str = "clip"        # "clip" each member (paper) or "project" the mean
+                                          # into the actuators' range first (bounds.py)
     initial_state: tuple[float, ...] = ZERO_STATE
     waypoints: tuple[tuple[float, ...], ...] = ()   # goals in the paper's 12 variables
     switch_mae: float | None = None       # next waypoint when the 12-variable MAE drops below

@@ -15,15 +15,17 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .controller_base import (ControllerParams, ControllerState, SamplingController, boolean,
                               cycle_info, next_state, one_of, option, positive_int,
                               positive_number)
 from .cycle_call import MAX_CYCLE_INDEX, CycleInfo
 from .errors import UserError
+from .estimation_settings import model_actuators
 from .model import CONTROLLED
-from .sampling import (SELECTIONS, kept_std, min_time_member, sample_knots, sample_prior, select,
-                       shifted_plan)
+from .sampling import (SELECTIONS, actuator_basis, kept_std, min_time_member, sample_knots,
+                       sample_prior, select, shifted_plan)
 from .state import ANGLE_MASK
 from .update import (empc_update, finite_members, relinearised_outcomes,
                      trajectory_product_update, trajectory_update)
@@ -43,7 +45,8 @@ def _rtol(v):
 class EMPCParams(ControllerParams):
     """EMPC's options, settable from ``controller_options`` as every controller's; a config's
     top-level keys of the same names (``selection``, ``perturb_goals``, ``svd_rtol``,
-    ``update_method``) are their defaults, so that existing configs run as before."""
+    ``update_method``, ``perturbation_basis``, ``posterior_bounds``) are their defaults, so that
+    existing configs run as before."""
 
     selection: str = option("median", one_of(*SELECTIONS),
                             "the command from U+: the median (the paper's, robust to "
@@ -73,6 +76,17 @@ class EMPCParams(ControllerParams):
                              "the first forecasts the prior's members moved to the last "
                              "posterior mean and updates the prior with what it shows "
                              "(update.relinearised_outcomes); 1 is the paper's update")
+    perturbation_basis: str = option(
+        "wrench", one_of("wrench", "actuators"),
+        "the first guess's directions: the four of the wrench (thrust, roll, pitch, yaw torque; "
+        "the paper's), or every actuator: the allocation's null space added at the same scale "
+        "(sampling.actuator_basis), so that the update can trade one rotor against another on "
+        "a vehicle with more than four")
+    posterior_bounds: str = option(
+        "clip", one_of("clip", "project"),
+        "the posterior in the actuators' range: each member clipped (the paper's), or first the "
+        "ensemble moved to the most probable command in the range (bounds.box_projection), so "
+        "that a rotor held at its bound is made up by the others")
 
     # From the config's top level only (the closed loop builds the goals to match them):
     objective: str = "terminal"          # "terminal" or "trajectory" (every period's goal)
@@ -95,11 +109,17 @@ class EMPCParams(ControllerParams):
             raise UserError("invalid configuration: rho_basis authors pairs rho with the "
                             "terminal update's singular directions: it needs update_method svd "
                             "and the terminal objective")
-        directions = config.control_knots * len(CONTROLLED)     # the draws' dimension
+        product = config.objective == "trajectory" and params.trajectory_form == "product"
+        if params.posterior_bounds == "project" and (params.rho_basis != "variables" or product):
+            raise UserError("invalid configuration: posterior_bounds project needs the posterior "
+                            "of one update: rho_basis variables, and the stacked trajectory form")
+        per_knot = (model_actuators(config.model) if params.perturbation_basis == "actuators"
+                    else len(CONTROLLED))
+        directions = config.control_knots * per_knot             # the draws' dimension
         if params.sampling == "exact" and config.ensemble <= directions:
             raise UserError(f"invalid configuration: controller_options empc.sampling exact "
                             f"needs more members than perturbed directions "
-                            f"({config.control_knots} knots x {len(CONTROLLED)} = {directions}), "
+                            f"({config.control_knots} knots x {per_knot} = {directions}), "
                             f"got ensemble {config.ensemble}")
         return dataclasses.replace(params, objective=config.objective,
                                    indicators=tuple(config.objective_indicators),
@@ -116,6 +136,10 @@ class EMPC(SamplingController):
     def build_cycle(self, sh):
         p = self.params
         mask = jnp.asarray(ANGLE_MASK)
+        if p.perturbation_basis == "actuators":     # the first guess along every actuator
+            P = actuator_basis(self.vehicle.perturbation, self.vehicle.allocation[CONTROLLED])
+            sh = dataclasses.replace(sh, P=jnp.asarray(P, sh.P.dtype),
+                                     P_pinv=jnp.asarray(np.linalg.pinv(P), sh.P.dtype))
         if p.knots > 1:
             return self._knotted_cycle(sh, mask)
 
@@ -126,7 +150,8 @@ class EMPC(SamplingController):
                              sh.hi, exact=p.sampling == "exact")              # (E, nu)
             options = dict(angle_mask=mask, key=k_goal, perturb_goals=p.perturb_goals,
                            svd_rtol=p.svd_rtol, ctrl_lo=sh.lo, ctrl_hi=sh.hi,
-                           method=p.update_method, rho_basis=p.rho_basis)
+                           method=p.update_method, rho_basis=p.rho_basis,
+                           bounds=p.posterior_bounds)
             # forecast: every member's command held over the horizon; the whole forecast where
             # the objective or the selection reads every period
             whole = p.objective == "trajectory" or p.selection == "min_time"
@@ -207,7 +232,7 @@ class EMPC(SamplingController):
             goal = jnp.asarray(goal, U.dtype)
             options = dict(angle_mask=mask, key=k_goal, perturb_goals=p.perturb_goals,
                            svd_rtol=p.svd_rtol, ctrl_lo=lo, ctrl_hi=hi, method=p.update_method,
-                           rho_basis=p.rho_basis)
+                           rho_basis=p.rho_basis, bounds=p.posterior_bounds)
             flat = U.reshape(E, K * nu)                                       # (E, K nu)
             Z_raw, keep = Z_all[:, -1], None
             if p.drop_non_finite:

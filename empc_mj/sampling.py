@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 SPREAD_RULES = ("constant", "posterior")
 
@@ -87,6 +88,19 @@ def sample_knots(key, center, sigma, P, E, ctrl_lo, ctrl_hi, exact=False):
     """
     eps = _draws(key, (E, *center.shape[:-1], P.shape[1]), center.dtype, exact)  # (E, K, k)
     return jnp.clip(center + sigma * eps @ P.T, ctrl_lo, ctrl_hi)
+
+
+def actuator_basis(P, B_c):
+    """The perturbation basis (nu, nu) over every actuator: the wrench basis P (nu, 4) and an
+    orthonormal basis N of the allocation's null space (B_c N = 0, B_c (4, nu) the thrust and
+    torque rows), scaled to the mean norm of P's columns, so that sigma means as much rotor
+    spread in a direction that moves no wrench as in one that does. On a vehicle with four
+    actuators, P itself (there is no null space). NumPy, at build time."""
+    nu = P.shape[0]
+    _, _, Vt = np.linalg.svd(B_c)                                   # (nu, nu)
+    null = Vt[B_c.shape[0]:].T                                      # (nu, nu - 4)
+    scale = np.linalg.norm(P, axis=0).mean()
+    return np.concatenate([P, scale * null], axis=1) if nu > B_c.shape[0] else P
 
 
 def shifted_plan(plan, segment: int):

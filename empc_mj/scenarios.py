@@ -89,6 +89,27 @@ def hexa_rotor_out() -> RunConfig:
                      rotor_failure={"rotor": 0, "time": 20.0, "efficiency": 0.0})
 
 
+def hexa_rotor_out_80hz() -> RunConfig:
+    """hexa-rotor-out at 80 Hz with the ensemble filter estimating every rotor's efficiency: the
+    dead rotor held within 10 cm from 10 s after the failure.
+
+    Measured, filtered and controlled every 0.0125 s, so that the body pitches at a quarter of
+    the 20 Hz rate by the first analysis after the failure; a 0.5 s horizon in forecast steps of
+    0.05 s. The yaw is free (rho 1e3 on psi): with rotor 0 dead the hover has rotor 3 at zero
+    too and no yaw torque to spare. A yaw-rate tolerance of 0.05 rad/s keeps the spin from
+    growing, roll and pitch get 1e-2 and the position 5e-4, for a fast return. The first guess
+    perturbs every rotor and the posterior mean is kept in the range (``perturbation_basis``
+    actuators, ``posterior_bounds`` project), so that rotor 3 can sit at zero while the others
+    make up for it; the efficiencies walk at 0.03/sqrt(s) (docs/estimation.md)."""
+    position, angles, rates, spin = 5e-4, 1e-2, 1e-2, 0.05
+    rho = (position,) * 3 + (angles, angles, 1e3) + (1e-3,) * 3 + (rates, rates, spin)
+    return dataclasses.replace(
+        hexa_rotor_out(), scenario="hexa-rotor-out-80hz", estimator="enkf", estimate=("rotors",),
+        obs_noise=1e-3, estimator_options={"rotor_rate": 0.03}, control_period=0.0125,
+        horizon_steps=40, forecast_max_dt=0.05, rho=rho, perturbation_basis="actuators",
+        posterior_bounds="project")
+
+
 # --- trajectory tracking (references.py): every period of the horizon against the reference ----
 
 def _tracking(name, trajectory, duration) -> RunConfig:
@@ -128,14 +149,15 @@ SCENARIOS: dict[str, Callable[[], RunConfig]] = {
     "hover-wind-80hz": hover_wind_80hz,
     "waypoints-noisy": waypoints_noisy,
     "hexa-rotor-out": hexa_rotor_out,
+    "hexa-rotor-out-80hz": hexa_rotor_out_80hz,
     "figure8": figure8,
     "circle": circle,
     "helix": helix,
 }
 
-# Left out of ``--scenarios all`` (compare, sweep): flown at 80 Hz over an 80-period horizon, it
-# runs at about a third of real time on two CPU cores. Named, it flies like any other.
-NOT_IN_ALL = ("hover-wind-80hz",)
+# Left out of ``--scenarios all`` (compare, sweep): flown at 80 Hz, they run at 0.3 to 2 times
+# real time on two CPU cores, where the others run at 20 to 50. Named, they fly like any other.
+NOT_IN_ALL = ("hover-wind-80hz", "hexa-rotor-out-80hz")
 
 
 def default_config(name: str) -> RunConfig:

@@ -11,13 +11,15 @@ import jax.scipy.linalg
 import jax.numpy as jnp
 import numpy as np
 
+from .bounds import box_projection, posterior_covariance
 from .linalg import spd_solve
 
 UNROLLED_MAX = 12   # the Gram solve is unrolled (linalg.spd_solve) up to this many variables
 
 
 def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goals=False,
-                svd_rtol=0.0, ctrl_lo=None, ctrl_hi=None, method="svd", rho_basis="variables"):
+                svd_rtol=0.0, ctrl_lo=None, ctrl_hi=None, method="svd", rho_basis="variables",
+                bounds="clip"):
     r"""Posterior control ensemble U+ from prior U and forecast Z_hat (pure, jit-able).
 
     The performance index (paper, "Ensemble Control") is
@@ -66,6 +68,12 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
         weights the i-th direction of spread (ordered by size), not the i-th variable. With
         equal rho_i the two are the same update; with unequal ones the authors' is a rotated
         weighting (why their relaxed waypoint lap completes). SVD only.
+      bounds: "clip" (each member clipped to [ctrl_lo, ctrl_hi]) or "project": first the
+        members are shifted together so that their mean is the posterior's most probable
+        command inside the range (``bounds.box_projection``: the Kalman step projected in the
+        posterior covariance's metric, so that a command cut off at its bound is made up by
+        those the posterior couples it with), then clipped. Identical while the mean's step
+        stays inside the range. Needs ``rho_basis`` "variables".
 
     Returns:
       (E, nu) posterior control ensemble U+.
@@ -108,6 +116,16 @@ def empc_update(U, Z_hat, z_goal, rho, *, angle_mask=None, key=None, perturb_goa
             U_post = U + D @ jax.scipy.linalg.solve(G, S.T @ A, assume_a="pos")
     else:
         raise ValueError(f"unknown method {method!r}")
+    if bounds == "project":
+        if rho_basis != "variables" or ctrl_lo is None or ctrl_hi is None:
+            raise ValueError("bounds 'project' needs both bounds and rho_basis 'variables'")
+        u_bar = U.mean(axis=0)                                      # (n,) inside the range
+        step = U_post.mean(axis=0) - u_bar                          # (n,) the Kalman step
+        inside = box_projection(step, posterior_covariance(A, S), ctrl_lo - u_bar,
+                                ctrl_hi - u_bar)
+        U_post = U_post + (inside - step)                           # (E, n)
+    elif bounds != "clip":
+        raise ValueError(f"unknown bounds {bounds!r}")
     if ctrl_lo is not None or ctrl_hi is not None:
         U_post = jnp.clip(U_post, ctrl_lo, ctrl_hi)
     return U_post

@@ -25,6 +25,9 @@ Cases (the paper's quadrotor unless said; errors are of the true state):
   its rate left free (rho 1e3), the filter estimating the rotors' efficiencies.
 * ``hexa-rotor-out-iterated``: ``hexa-rotor-out-short`` with EMPC taking three Gauss-Newton
   steps a cycle (``iterations`` 3, ``EMPC_OPTIONS``).
+* ``hexa-rotor-out-80hz``: the scenario of that name, ``hexa-rotor-out`` measured, filtered and
+  controlled at 80 Hz, the yaw free, every rotor perturbed and the posterior mean kept in the
+  rotors' range. The same goal.
 * ``circle-weak-rotor``: the circle with rotor 0 at 85 % of its thrust, flown with the wrench
   estimated and with ``rotors`` (an efficiency per actuator). Shown: the tracking RMS against
   the intact vehicle's 3.4 mm (met: within 5 mm).
@@ -66,6 +69,7 @@ CASES = {
     "hover-wind-fast": ("hover-wind", HOVER_WIND_FAST),
     "hover-wind-80hz": ("hover-wind-80hz", {}),
     "hexa-rotor-out": ("hexa-rotor-out", {}),
+    "hexa-rotor-out-80hz": ("hexa-rotor-out-80hz", {}),
     "twin-noise": ("climb", {"sensor_noise": WHITE_PX4}),   # + CONSISTENT
     "twin-exact": ("climb", {}),
     "waypoints-noisy": ("waypoints-noisy", {}),
@@ -79,7 +83,7 @@ EMPC_OPTIONS = {"hexa-rotor-out-iterated": {"iterations": 3}}   # EMPC's control
 # The filters flown after "none": the default estimate (the wrench), and where a case says so
 # other ``estimate`` lists too (the column "estimator" reads enkf:<names>).
 FILTERS = {"circle-weak-rotor": [("wrench",), ("rotors",)], "hexa-rotor-out-short": [("rotors",)],
-           "hexa-rotor-out-iterated": [("rotors",)]}
+           "hexa-rotor-out-iterated": [("rotors",)], "hexa-rotor-out-80hz": [("rotors",)]}
 
 
 def goal(case: str, m: dict, result, reference) -> tuple[str, bool]:

@@ -81,8 +81,9 @@ def rng():
 # no worker is left alone with a long file at the end; the rest follow in their usual order.
 LONGEST_FIRST = ("test_sweep.py", "test_cli.py", "test_integrate.py", "test_forecast.py",
                  "test_models.py", "test_baselines.py", "test_estimation_runs.py",
-                 "test_update.py", "test_estimator.py", "test_closed_loop.py", "test_robust.py",
-                 "test_tracking.py", "test_world_runs.py", "test_forecast_grid.py")
+                 "test_world_runs.py", "test_update.py", "test_estimator.py",
+                 "test_closed_loop.py", "test_robust.py", "test_tracking.py",
+                 "test_forecast_grid.py")
 
 
 def pytest_collection_modifyitems(config, items):

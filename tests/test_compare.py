@@ -197,7 +197,8 @@ def test_compare_table_ranks_its_controllers(compare_dir):
 def test_all_scenarios_is_every_registered_one_but_the_slow():
     from empc_mj.cli import scenario_list
     from empc_mj.scenarios import NOT_IN_ALL, SCENARIOS
-    assert NOT_IN_ALL == ("hover-wind-80hz",) and set(NOT_IN_ALL) <= set(SCENARIOS)
-    assert scenario_list("all", "compare") == [n for n in SCENARIOS if n != "hover-wind-80hz"]
+    assert NOT_IN_ALL == ("hover-wind-80hz", "hexa-rotor-out-80hz")
+    assert set(NOT_IN_ALL) <= set(SCENARIOS)
+    assert scenario_list("all", "compare") == [n for n in SCENARIOS if n not in NOT_IN_ALL]
     assert scenario_list("hover-wind-80hz", "compare") == ["hover-wind-80hz"]
     assert scenario_list("climb, waypoints", "compare") == ["climb", "waypoints"]

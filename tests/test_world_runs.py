@@ -75,6 +75,31 @@ def test_hover_wind_80hz_flies_on_its_filtered_estimate(tmp_path):
     assert np.abs(traj["state"][:, :3] - traj["goal"][:, :3]).max() < 0.25
 
 
+def test_hexa_rotor_out_80hz_is_the_failure_at_80_hz_with_every_rotor_and_the_range():
+    base, fast = default_config("hexa-rotor-out"), default_config("hexa-rotor-out-80hz").validated()
+    changed = {k for k, v in fast.to_dict().items() if base.to_dict()[k] != v}
+    assert changed == {"scenario", "estimator", "estimate", "obs_noise", "estimator_options",
+                       "control_period", "horizon_steps", "forecast_max_dt", "rho",
+                       "perturbation_basis", "posterior_bounds"}
+    assert fast.control_period * fast.horizon_steps == pytest.approx(0.5)
+    assert fast.rotor_failure == base.rotor_failure and fast.rho[5] == 1e3   # the yaw free
+
+
+def test_hexa_rotor_out_80hz_survives_the_failure_on_its_rotor_estimates(tmp_path):
+    # Rotor 0 dies at 0.25 s. In the second after it (80 analyses) the body tilts at most
+    # 0.10 rad and strays 0.23 m (seed 0), and the filter has rotor 0 at 0.32 and the live ones
+    # at 0.93-1.13. With the paper's first guess and clipping (perturbation_basis wrench,
+    # posterior_bounds clip) the same second flips it (3.3 rad, 4.1 m off): the bounds of
+    # 0.3 rad and 0.6 m hold only with the two options the scenario sets.
+    _, traj, m = fly(tmp_path, "hexa-rotor-out-80hz", "--duration", "1.25", "--no-record",
+                     "--no-figures", "--set",
+                     'rotor_failure={"rotor": 0, "time": 0.25, "efficiency": 0.0}')
+    assert m["status"] == "ok" and np.all(np.isfinite(traj["state"]))
+    assert np.hypot(traj["state"][:, 3], traj["state"][:, 4]).max() < 0.3
+    assert np.linalg.norm(traj["state"][:, :3] - traj["goal"][:, :3], axis=1).max() < 0.6
+    assert traj["params"][-1, 0] < 0.6 and traj["params"][-1, 1:].min() > 0.8
+
+
 def test_measured_is_the_truth_plus_the_sensors_noise(noisy_windy):
     _, traj, _ = noisy_windy
     err = traj["measured"] - traj["state"]
